@@ -1,0 +1,1 @@
+"""Launching the stack, scripted hover scenarios, reports and sweeps."""

@@ -1,0 +1,1 @@
+"""The physics server: PX4 simulator protocol, pacing and lockstep, sensors, Zenoh truth."""

@@ -1,0 +1,20 @@
+"""Dynamics of a tethered multicopter: rigid body plus a chain of n rigid links (docs/physics.md)."""
+
+from vehicle_model.model import SimulationDiverged, TetheredMulticopter, hat, rotation_from_euler
+from vehicle_model.params import Environment, TetherParams, VehicleParams
+from vehicle_model.state import State
+from vehicle_model.wind import Gust, Turbulence, Wind
+
+__all__ = [
+    "Environment",
+    "Gust",
+    "SimulationDiverged",
+    "State",
+    "TetherParams",
+    "TetheredMulticopter",
+    "Turbulence",
+    "VehicleParams",
+    "Wind",
+    "hat",
+    "rotation_from_euler",
+]

@@ -1,0 +1,298 @@
+"""Equations of motion in node coordinates, solved in O(n), and the RK4 step (compiled with numba).
+
+Each link is a massless rigid rod. It pushes node i-1 with P_i = t_i q_i + s_i and node i with -P_i,
+where s_i = (q_i x tau_i)/l_i is the shear its joint moments impose and t_i the unknown tension.
+Newton on every node plus the rigid-link condition q_i . (a_i - a_{i-1}) = -l_i |w_i x q_i|^2 gives
+one equation per link in t_{i-1}, t_i, t_{i+1}: a symmetric tridiagonal system (Thomas algorithm).
+docs/physics.md derives it and shows it equals the paper's Lagrangian equations, corrected.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from vehicle_model import forces as F
+from vehicle_model.joints import geometric_joint_moments, paper_joint_moments
+
+OK = 0
+NONFINITE_VEHICLE = 1
+NONFINITE_ATTITUDE = 2
+NONFINITE_TETHER = 3
+FOLDED_JOINT = 4
+
+# A joint with a spring is "folded back on itself" when cos(theta) drops below this.
+_FOLD_COS = -1.0 + 1e-6
+
+
+@njit(cache=True)
+def node_kinematics(r, v, Q, W, links, pos, vel):
+    """Node positions r_i = r_{i-1} + l_i q_i and velocities v_i = v_{i-1} + l_i w_i x q_i (NED)."""
+    pos[0, :] = r
+    vel[0, :] = v
+    for i in range(Q.shape[0]):
+        length = links[i, F.LINK_LENGTH]
+        qx, qy, qz = Q[i, 0], Q[i, 1], Q[i, 2]
+        wx, wy, wz = W[i, 0], W[i, 1], W[i, 2]
+        pos[i + 1, 0] = pos[i, 0] + length * qx
+        pos[i + 1, 1] = pos[i, 1] + length * qy
+        pos[i + 1, 2] = pos[i, 2] + length * qz
+        vel[i + 1, 0] = vel[i, 0] + length * (wy * qz - wz * qy)
+        vel[i + 1, 1] = vel[i, 1] + length * (wz * qx - wx * qz)
+        vel[i + 1, 2] = vel[i, 2] + length * (wx * qy - wy * qx)
+
+
+@njit(cache=True)
+def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension):
+    """Tension t_i in every link from the tridiagonal system; Thomas algorithm, O(n)."""
+    n = Q.shape[0]
+    for i in range(n):
+        m_in = node_mass[i]  # node i-1 in 1-based numbering: the inboard end of link i
+        m_out = node_mass[i + 1]
+        length = links[i, F.LINK_LENGTH]
+        qx, qy, qz = Q[i, 0], Q[i, 1], Q[i, 2]
+        wx, wy, wz = W[i, 0], W[i, 1], W[i, 2]
+        cx = wy * qz - wz * qy
+        cy = wz * qx - wx * qz
+        cz = wx * qy - wy * qx
+        centripetal = length * (cx * cx + cy * cy + cz * cz)
+        d = -centripetal
+        d -= (qx * force[i + 1, 0] + qy * force[i + 1, 1] + qz * force[i + 1, 2]) / m_out
+        d += (qx * force[i, 0] + qy * force[i, 1] + qz * force[i, 2]) / m_in
+        diag[i] = -(1.0 / m_out + 1.0 / m_in)
+        if i + 1 < n:
+            upper[i] = (qx * Q[i + 1, 0] + qy * Q[i + 1, 1] + qz * Q[i + 1, 2]) / m_out
+            d -= (qx * shear[i + 1, 0] + qy * shear[i + 1, 1] + qz * shear[i + 1, 2]) / m_out
+        else:
+            upper[i] = 0.0
+        if i > 0:
+            lower[i] = (qx * Q[i - 1, 0] + qy * Q[i - 1, 1] + qz * Q[i - 1, 2]) / m_in
+            d -= (qx * shear[i - 1, 0] + qy * shear[i - 1, 1] + qz * shear[i - 1, 2]) / m_in
+        else:
+            lower[i] = 0.0
+        rhs[i] = d
+    # Forward elimination, back substitution (the matrix is negative definite: no pivoting needed).
+    for i in range(1, n):
+        ratio = lower[i] / diag[i - 1]
+        diag[i] -= ratio * upper[i - 1]
+        rhs[i] -= ratio * rhs[i - 1]
+    for i in range(n - 1, -1, -1):
+        following = upper[i] * tension[i + 1] if i + 1 < n else 0.0
+        tension[i] = (rhs[i] - following) / diag[i]
+
+
+@njit(cache=True, inline="always")
+def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work,
+          accel, d_omega, d_w, tension):
+    """Accelerations of the vehicle (accel row 0) and of every node, body angular acceleration, link
+    angular accelerations and tensions, for the given state and inputs. Returns the fold indicator.
+
+    `work` is a dict-free bundle of scratch arrays, preallocated by the caller (see _Workspace).
+    """
+    pos, vel, force, tau, shear, lower, diag, upper, rhs, polar, polar_rate, axis, body_moment, \
+        root_moment, scratch = work
+    n = Q.shape[0]
+    node_kinematics(r, v, Q, W, links, pos, vel)
+    force[:, :] = 0.0
+    body_moment[:] = 0.0
+    F.thrust_and_gravity(R, thrust, node_mass, scal[F.GRAVITY], force)
+    if scal[F.VEHICLE_DRAG] != 0.0 or n > 0:
+        F.quadratic_drag(vel, wind, scal[F.VEHICLE_DRAG], links, force)
+    if scal[F.GROUND] != 0.0:
+        F.gear_contact(r, v, R, omega, gear, scal[F.GEAR_STIFFNESS], scal[F.GEAR_DAMPING],
+                       scal[F.GEAR_FRICTION], scal[F.FRICTION_VELOCITY], force, body_moment)
+        F.node_ground_contact(pos, vel, node_mass, scal[F.NODE_CONTACT_K], scal[F.NODE_CONTACT_C],
+                              scal[F.NODE_FRICTION], scal[F.FRICTION_VELOCITY], force)
+    anchor_tension = 0.0
+    if scal[F.ANCHOR] != 0.0 and n > 0:
+        anchor_tension = F.anchor_force(pos, vel, scal, force)
+    worst_cos = 1.0
+    root_moment[:] = 0.0
+    if scal[F.TETHER_MODEL] == 0.0:
+        worst_cos = geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch)
+    else:
+        paper_joint_moments(Q, W, links, scal[F.PAPER_EPSILON], tau, polar, polar_rate, axis)
+    for i in range(n):
+        inv_l = 1.0 / links[i, F.LINK_LENGTH]
+        shear[i, 0] = (Q[i, 1] * tau[i, 2] - Q[i, 2] * tau[i, 1]) * inv_l
+        shear[i, 1] = (Q[i, 2] * tau[i, 0] - Q[i, 0] * tau[i, 2]) * inv_l
+        shear[i, 2] = (Q[i, 0] * tau[i, 1] - Q[i, 1] * tau[i, 0]) * inv_l
+    solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension)
+    # Newton on every node: m_k a_k = F_k - P_k + P_{k+1}, with P_i = t_i q_i + s_i.
+    for k in range(n + 1):
+        fx, fy, fz = force[k, 0], force[k, 1], force[k, 2]
+        if k > 0:
+            fx -= tension[k - 1] * Q[k - 1, 0] + shear[k - 1, 0]
+            fy -= tension[k - 1] * Q[k - 1, 1] + shear[k - 1, 1]
+            fz -= tension[k - 1] * Q[k - 1, 2] + shear[k - 1, 2]
+        if k < n:
+            fx += tension[k] * Q[k, 0] + shear[k, 0]
+            fy += tension[k] * Q[k, 1] + shear[k, 1]
+            fz += tension[k] * Q[k, 2] + shear[k, 2]
+        inv_m = 1.0 / node_mass[k]
+        accel[k, 0] = fx * inv_m
+        accel[k, 1] = fy * inv_m
+        accel[k, 2] = fz * inv_m
+    # Link angular accelerations: dw_i/dt = q_i x (a_i - a_{i-1}) / l_i.
+    for i in range(n):
+        inv_l = 1.0 / links[i, F.LINK_LENGTH]
+        ax = (accel[i + 1, 0] - accel[i, 0]) * inv_l
+        ay = (accel[i + 1, 1] - accel[i, 1]) * inv_l
+        az = (accel[i + 1, 2] - accel[i, 2]) * inv_l
+        d_w[i, 0] = Q[i, 1] * az - Q[i, 2] * ay
+        d_w[i, 1] = Q[i, 2] * ax - Q[i, 0] * az
+        d_w[i, 2] = Q[i, 0] * ay - Q[i, 1] * ax
+    # Rigid body: J dOmega/dt = M + gear moment + R^T (root-joint moment) - Omega x J Omega.
+    mx = moment[0] + body_moment[0] + R[0, 0] * root_moment[0] + R[1, 0] * root_moment[1] \
+        + R[2, 0] * root_moment[2]
+    my = moment[1] + body_moment[1] + R[0, 1] * root_moment[0] + R[1, 1] * root_moment[1] \
+        + R[2, 1] * root_moment[2]
+    mz = moment[2] + body_moment[2] + R[0, 2] * root_moment[0] + R[1, 2] * root_moment[1] \
+        + R[2, 2] * root_moment[2]
+    hx = J[0, 0] * omega[0] + J[0, 1] * omega[1] + J[0, 2] * omega[2]
+    hy = J[1, 0] * omega[0] + J[1, 1] * omega[1] + J[1, 2] * omega[2]
+    hz = J[2, 0] * omega[0] + J[2, 1] * omega[1] + J[2, 2] * omega[2]
+    mx -= omega[1] * hz - omega[2] * hy
+    my -= omega[2] * hx - omega[0] * hz
+    mz -= omega[0] * hy - omega[1] * hx
+    d_omega[0] = J_inv[0, 0] * mx + J_inv[0, 1] * my + J_inv[0, 2] * mz
+    d_omega[1] = J_inv[1, 0] * mx + J_inv[1, 1] * my + J_inv[1, 2] * mz
+    d_omega[2] = J_inv[2, 0] * mx + J_inv[2, 1] * my + J_inv[2, 2] * mz
+    return worst_cos, anchor_tension
+
+
+@njit(cache=True)
+def make_work(n, gear_count):
+    """Scratch arrays for `rates`, allocated once per model and reused by every step."""
+    return (np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n, 3)),
+            np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
+            np.zeros(n), np.zeros((n, 3)), np.zeros(3), np.zeros(3), np.zeros(3))
+
+
+@njit(cache=True)
+def _attitude_rate(R, omega, out):
+    """dR/dt = R hat(Omega)."""
+    for row in range(3):
+        a, b, c = R[row, 0], R[row, 1], R[row, 2]
+        out[row, 0] = b * omega[2] - c * omega[1]
+        out[row, 1] = c * omega[0] - a * omega[2]
+        out[row, 2] = a * omega[1] - b * omega[0]
+
+
+@njit(cache=True)
+def _link_rate(Q, W, out):
+    """dq_i/dt = w_i x q_i."""
+    for i in range(Q.shape[0]):
+        out[i, 0] = W[i, 1] * Q[i, 2] - W[i, 2] * Q[i, 1]
+        out[i, 1] = W[i, 2] * Q[i, 0] - W[i, 0] * Q[i, 2]
+        out[i, 2] = W[i, 0] * Q[i, 1] - W[i, 1] * Q[i, 0]
+
+
+@njit(cache=True)
+def project(R, Q, W):
+    """Back onto the manifold: R to SO(3) (two Newton polar steps), |q_i| = 1, w_i . q_i = 0."""
+    RtR = np.empty((3, 3))
+    Rn = np.empty((3, 3))
+    for _ in range(2):
+        # R <- R (3 I - R^T R) / 2 converges quadratically to the nearest rotation.
+        for a in range(3):
+            for b in range(3):
+                RtR[a, b] = R[0, a] * R[0, b] + R[1, a] * R[1, b] + R[2, a] * R[2, b]
+        for a in range(3):
+            for b in range(3):
+                acc = 1.5 * R[a, b]
+                for c in range(3):
+                    acc -= 0.5 * R[a, c] * RtR[c, b]
+                Rn[a, b] = acc
+        R[:, :] = Rn
+    for i in range(Q.shape[0]):
+        norm = math.sqrt(Q[i, 0] ** 2 + Q[i, 1] ** 2 + Q[i, 2] ** 2)
+        Q[i, 0] /= norm
+        Q[i, 1] /= norm
+        Q[i, 2] /= norm
+        along = W[i, 0] * Q[i, 0] + W[i, 1] * Q[i, 1] + W[i, 2] * Q[i, 2]
+        W[i, 0] -= along * Q[i, 0]
+        W[i, 1] -= along * Q[i, 1]
+        W[i, 2] -= along * Q[i, 2]
+
+
+@njit(cache=True, inline="always")
+def _views(y, n):
+    """(r, v, R, omega, Q, W) as views into the flat state vector y of length 18 + 6n."""
+    return (y[0:3], y[3:6], y[6:15].reshape((3, 3)), y[15:18], y[18:18 + 3 * n].reshape((n, 3)),
+            y[18 + 3 * n:18 + 6 * n].reshape((n, 3)))
+
+
+@njit(cache=True, inline="always")
+def _state_rates(y, dy, n, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work, accel,
+                 tension):
+    """dy/dt for the flat state: (v, a_0, R hat(Omega), dOmega/dt, w x q, dw/dt)."""
+    r, v, R, omega, Q, W = _views(y, n)
+    _, _, dR, d_omega, dQ, d_w = _views(dy, n)
+    cos_t, _ = rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
+                     work, accel, d_omega, d_w, tension)
+    dy[0:3] = v
+    dy[3:6] = accel[0]
+    _attitude_rate(R, omega, dR)
+    _link_rate(Q, W, dQ)
+    return cos_t
+
+
+@njit(cache=True)
+def rk4_step(r, v, R, omega, Q, W, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
+             work):
+    """One classical RK4 step in the embedding space, then projection onto the manifold.
+
+    Returns the new (r, v, R, omega, Q, W) (views into one buffer), a status code and its index.
+    """
+    n = Q.shape[0]
+    size = 18 + 6 * n
+    y0 = np.empty(size)
+    y0[0:3] = r
+    y0[3:6] = v
+    y0[6:15] = R.ravel()
+    y0[15:18] = omega
+    y0[18:18 + 3 * n] = Q.ravel()
+    y0[18 + 3 * n:] = W.ravel()
+    accel = np.empty((n + 1, 3))
+    tension = np.empty(n)
+    k = np.empty(size)
+    stage_y = y0.copy()
+    y1 = y0.copy()
+    worst = 1.0
+    for stage in range(4):
+        cos_t = _state_rates(stage_y, k, n, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
+                             work, accel, tension)
+        if cos_t < worst:
+            worst = cos_t
+        weight = dt / 6.0 if stage == 0 or stage == 3 else dt / 3.0
+        h = 0.5 * dt if stage < 2 else dt
+        for i in range(size):
+            y1[i] += weight * k[i]
+            stage_y[i] = y0[i] + h * k[i]
+    r_n, v_n, R_n, o_n, Q_n, W_n = _views(y1, n)
+    status, index = check_finite(r_n, v_n, R_n, o_n, Q_n, W_n)
+    if status == OK:
+        project(R_n, Q_n, W_n)
+        if worst < _FOLD_COS:
+            status = FOLDED_JOINT
+    return r_n, v_n, R_n, o_n, Q_n, W_n, status, index
+
+
+@njit(cache=True)
+def check_finite(r, v, R, omega, Q, W):
+    for a in range(3):
+        if not (math.isfinite(r[a]) and math.isfinite(v[a])):
+            return NONFINITE_VEHICLE, a
+        if not math.isfinite(omega[a]):
+            return NONFINITE_ATTITUDE, a
+        for b in range(3):
+            if not math.isfinite(R[a, b]):
+                return NONFINITE_ATTITUDE, a
+    for i in range(Q.shape[0]):
+        for a in range(3):
+            if not (math.isfinite(Q[i, a]) and math.isfinite(W[i, a])):
+                return NONFINITE_TETHER, i
+    return OK, -1

@@ -1,0 +1,135 @@
+"""Joint springs and dampers of the tether, as moments on the links (compiled with numba).
+
+Both variants of docs/physics.md produce `tau` (n, 3): the total joint moment on each link in NED,
+and `root_moment` (3,): the moment the root joint exerts on the vehicle in NED. One solver then
+serves both, because a moment tau on link i enters the dynamics only as the shear (q_i x tau)/l_i.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from vehicle_model.forces import LINK_DAMPING, LINK_STIFFNESS
+
+# Below this sin(theta), theta/sin(theta) is evaluated by its series 1 + theta^2/6 (exact to round-off).
+_SMALL_ANGLE = 1e-4
+
+
+@njit(cache=True)
+def _bend(ax, ay, az, bx, by, bz, k, c, dwx, dwy, dwz, out):
+    """Moment on the outer member b of a joint: -k theta e - c dw, e = (a x b)/|a x b|.
+
+    theta e = (theta / sin theta) (a x b) is smooth through the straight configuration.
+    Returns cos(theta) so that the caller can detect a joint folded back on itself.
+    """
+    cx = ay * bz - az * by
+    cy = az * bx - ax * bz
+    cz = ax * by - ay * bx
+    s = math.sqrt(cx * cx + cy * cy + cz * cz)
+    cos_t = ax * bx + ay * by + az * bz
+    theta = math.atan2(s, cos_t)
+    ratio = 1.0 + theta * theta / 6.0 if s < _SMALL_ANGLE else theta / s
+    out[0] = -k * ratio * cx - c * dwx
+    out[1] = -k * ratio * cy - c * dwy
+    out[2] = -k * ratio * cz - c * dwz
+    return cos_t
+
+
+@njit(cache=True)
+def geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch):
+    """Frame-invariant bending: energy 0.5 k theta^2 on the angle between neighbours.
+
+    Joint 0 ties link 1 to the body down axis R e3; its damper acts on R Omega - w_1.
+    Returns the smallest cos(theta) over the joints that have a spring (for the fold check).
+    """
+    n = Q.shape[0]
+    worst = 1.0
+    for i in range(n):
+        tau[i, 0] = 0.0
+        tau[i, 1] = 0.0
+        tau[i, 2] = 0.0
+    root_moment[:] = 0.0
+    if n == 0:
+        return worst
+    k0 = links[0, LINK_STIFFNESS]
+    c0 = links[0, LINK_DAMPING]
+    if k0 != 0.0 or c0 != 0.0:
+        # Vehicle angular velocity in NED: R Omega.
+        ox = R[0, 0] * omega[0] + R[0, 1] * omega[1] + R[0, 2] * omega[2]
+        oy = R[1, 0] * omega[0] + R[1, 1] * omega[1] + R[1, 2] * omega[2]
+        oz = R[2, 0] * omega[0] + R[2, 1] * omega[1] + R[2, 2] * omega[2]
+        cos_t = _bend(R[0, 2], R[1, 2], R[2, 2], Q[0, 0], Q[0, 1], Q[0, 2], k0, c0,
+                      W[0, 0] - ox, W[0, 1] - oy, W[0, 2] - oz, scratch)
+        if k0 != 0.0 and cos_t < worst:
+            worst = cos_t
+        for a in range(3):
+            tau[0, a] += scratch[a]
+            root_moment[a] -= scratch[a]
+    for j in range(1, n):
+        k = links[j, LINK_STIFFNESS]
+        c = links[j, LINK_DAMPING]
+        if k == 0.0 and c == 0.0:
+            continue
+        cos_t = _bend(Q[j - 1, 0], Q[j - 1, 1], Q[j - 1, 2], Q[j, 0], Q[j, 1], Q[j, 2], k, c,
+                      W[j, 0] - W[j - 1, 0], W[j, 1] - W[j - 1, 1], W[j, 2] - W[j - 1, 2], scratch)
+        if k != 0.0 and cos_t < worst:
+            worst = cos_t
+        for a in range(3):
+            tau[j, a] += scratch[a]
+            tau[j - 1, a] -= scratch[a]
+    return worst
+
+
+@njit(cache=True)
+def paper_joint_moments(Q, W, links, epsilon, tau, polar, polar_rate, axis):
+    """The paper's Eqs. (8) and (15), read consistently: springs and dampers on polar-angle differences.
+
+    Energy 0.5 sum_j k_j (theta_j - theta_{j+1})^2 with theta_0 = 0, dissipation likewise on the
+    rates. dtheta_i = -u_i . xi_i for a rotation xi_i of link i, with u_i = (q_i x e3)/sin(theta_i);
+    1/sin is regularised as sin/(sin^2 + eps^2) so the moment fades instead of blowing up at the
+    vertical. The same u_i defines the polar rate, so the dampers dissipate exactly.
+    """
+    n = Q.shape[0]
+    for i in range(n):
+        cx = Q[i, 1]  # q x e3 = (q_y, -q_x, 0)
+        cy = -Q[i, 0]
+        s = math.sqrt(cx * cx + cy * cy)
+        scale = s / (s * s + epsilon * epsilon)
+        axis[i, 0] = cx * scale
+        axis[i, 1] = cy * scale
+        axis[i, 2] = 0.0
+        polar[i] = math.acos(min(1.0, max(-1.0, Q[i, 2])))
+        polar_rate[i] = -(axis[i, 0] * W[i, 0] + axis[i, 1] * W[i, 1])
+    for i in range(n):
+        # d/dtheta_i of the energy, and d/dtheta_i' of the dissipation (joint i-1 and joint i).
+        prev = polar[i - 1] if i > 0 else 0.0
+        prev_rate = polar_rate[i - 1] if i > 0 else 0.0
+        g = links[i, LINK_STIFFNESS] * (polar[i] - prev)
+        h = links[i, LINK_DAMPING] * (polar_rate[i] - prev_rate)
+        if i + 1 < n:
+            g -= links[i + 1, LINK_STIFFNESS] * (polar[i + 1] - polar[i])
+            h -= links[i + 1, LINK_DAMPING] * (polar_rate[i + 1] - polar_rate[i])
+        for a in range(3):
+            tau[i, a] = (g + h) * axis[i, a]
+
+
+def geometric_joint_energy(attitude: np.ndarray, Q: np.ndarray, stiffness: np.ndarray) -> float:
+    """0.5 sum_j k_j theta_j^2, joint 0 against the body down axis (J)."""
+    if len(Q) == 0:
+        return 0.0
+    inner = np.vstack([attitude[:, 2][None, :], Q[:-1]])
+    cross = np.linalg.norm(np.cross(inner, Q), axis=1)
+    theta = np.arctan2(cross, np.einsum("ij,ij->i", inner, Q))
+    return float(0.5 * np.sum(stiffness * theta**2))
+
+
+def paper_joint_energy(Q: np.ndarray, stiffness: np.ndarray) -> float:
+    """0.5 sum_j k_j (theta_j - theta_{j+1})^2 on polar angles, theta_0 = 0 (J)."""
+    if len(Q) == 0:
+        return 0.0
+    polar = np.arccos(np.clip(Q[:, 2], -1.0, 1.0))
+    diff = polar - np.concatenate([[0.0], polar[:-1]])
+    return float(0.5 * np.sum(stiffness * diff**2))

@@ -1,0 +1,208 @@
+"""TetheredMulticopter: the public face of the dynamics. Pure: every method maps a State to a result."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vehicle_model import dynamics
+from vehicle_model import forces as F
+from vehicle_model.joints import geometric_joint_energy, paper_joint_energy
+from vehicle_model.params import Environment, TetherParams, VehicleParams
+from vehicle_model.state import State
+
+_STATUS_TEXT = {
+    dynamics.NONFINITE_VEHICLE: "vehicle position or velocity is not finite (axis {index})",
+    dynamics.NONFINITE_ATTITUDE: "vehicle attitude or body rates are not finite",
+    dynamics.NONFINITE_TETHER: "link {link} direction or rate is not finite",
+    dynamics.FOLDED_JOINT: "a tether joint folded back on itself (angle reached 180 deg)",
+}
+
+
+class SimulationDiverged(RuntimeError):
+    """The state left the physical domain: the integrator stops and says where and when."""
+
+    def __init__(self, quantity: str, time: float) -> None:
+        super().__init__(f"simulation diverged at t = {time:.4f} s: {quantity}")
+        self.quantity = quantity
+        self.time = time
+
+
+class TetheredMulticopter:
+    """A multicopter carrying a tether of n rigid links, with joint springs and dampers.
+
+    All vectors are NED unless they say body (FRD). Thrust f (N) acts as -f R e3; moment M (N m) is in
+    body axes. See docs/physics.md for the equations and the paper's errata.
+    """
+
+    def __init__(self, vehicle: VehicleParams | None = None, tether: TetherParams | None = None,
+                 environment: Environment | None = None) -> None:
+        self.vehicle = vehicle if vehicle is not None else VehicleParams()
+        self.tether = tether if tether is not None else TetherParams()
+        self.environment = environment if environment is not None else Environment()
+        n = self.tether.links
+        self.links = n
+        self.node_mass = np.concatenate([[self.vehicle.mass], self.tether.node_mass])
+        self._links = self._pack_links()
+        self._scalars = self._pack_scalars()
+        self._J = np.array(self.vehicle.inertia, dtype=float)
+        self._J_inv = np.linalg.inv(self._J)
+        self._gear = np.ascontiguousarray(self.vehicle.gear_points, dtype=float)
+        self._work = dynamics.make_work(n, len(self._gear))
+        self._steady_wind = self.environment.wind.velocity(0.0) if self.environment.wind.is_steady else None
+
+    # ----------------------------------------------------------------- packing for the kernels
+    def _pack_links(self) -> np.ndarray:
+        t, env = self.tether, self.environment
+        table = np.zeros((t.links, F.N_LINK_COLUMNS))
+        table[:, F.LINK_MASS] = t.node_mass
+        table[:, F.LINK_LENGTH] = t.link_length
+        table[:, F.LINK_STIFFNESS] = t.joint_stiffness()
+        table[:, F.LINK_DAMPING] = t.joint_damping()
+        table[:, F.LINK_DRAG] = 0.5 * env.air_density * t.drag_coefficient * t.diameter * t.link_length
+        return table
+
+    def _pack_scalars(self) -> np.ndarray:
+        v, t, env = self.vehicle, self.tether, self.environment
+        s = np.zeros(F.N_SCALARS)
+        s[F.GRAVITY] = env.gravity
+        s[F.VEHICLE_MASS] = v.mass
+        s[F.VEHICLE_DRAG] = 0.5 * env.air_density * v.drag_area
+        s[F.GROUND] = 1.0 if env.ground_contact else 0.0
+        s[F.GEAR_STIFFNESS] = v.gear_stiffness
+        s[F.GEAR_DAMPING] = v.gear_damping
+        s[F.GEAR_FRICTION] = v.gear_friction
+        s[F.NODE_CONTACT_K] = env.node_contact_frequency**2
+        s[F.NODE_CONTACT_C] = 2.0 * env.node_contact_damping_ratio * env.node_contact_frequency
+        s[F.NODE_FRICTION] = t.ground_friction
+        s[F.FRICTION_VELOCITY] = env.friction_velocity
+        if t.anchor is not None:
+            s[F.ANCHOR] = 1.0
+            s[F.ANCHOR_X:F.ANCHOR_Z + 1] = t.anchor
+        s[F.ANCHOR_STIFFNESS] = t.anchor_stiffness
+        s[F.ANCHOR_DAMPING] = t.anchor_damping
+        s[F.ANCHOR_LENGTH] = t.anchor_length
+        s[F.TETHER_MODEL] = 0.0 if t.model == "geometric" else 1.0
+        s[F.PAPER_EPSILON] = t.paper_epsilon
+        return s
+
+    def wind_at(self, t: float) -> np.ndarray:
+        """Wind velocity (NED, m/s) at time t."""
+        return self._steady_wind if self._steady_wind is not None else self.environment.wind.velocity(t)
+
+    # ----------------------------------------------------------------- dynamics
+    def step(self, s: State, dt: float, thrust: float = 0.0, moment: np.ndarray | None = None) -> State:
+        """One fixed RK4 step of length dt (s) with thrust f (N) and body moment M (N m) held constant.
+
+        The wind is sampled once per step, at its midpoint. Raises SimulationDiverged when the new
+        state is not finite or a joint with a spring folds back on itself.
+        """
+        if moment is None:
+            moment = np.zeros(3)
+        wind = self.wind_at(s.time + 0.5 * dt)
+        r, v, R, om, Q, W, status, index = dynamics.rk4_step(
+            s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
+            float(dt), float(thrust), np.asarray(moment, dtype=float), wind, self._links, self.node_mass,
+            self._scalars, self._J, self._J_inv, self._gear, self._work)
+        time = s.time + dt
+        if status != dynamics.OK:
+            text = _STATUS_TEXT[status].format(index=index, link=index + 1)
+            raise SimulationDiverged(text, time)
+        return State._trusted(r, v, R, om, Q, W, time)
+
+    def accelerations(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None) -> dict:
+        """The right-hand side at s: node accelerations (n+1, 3), dOmega/dt (body), dw/dt (n, 3), tensions."""
+        n = self.links
+        accel, d_omega, d_w, tension = np.empty((n + 1, 3)), np.empty(3), np.empty((n, 3)), np.empty(n)
+        _, anchor_tension = dynamics.rates(
+            s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
+            float(thrust), np.zeros(3) if moment is None else np.asarray(moment, dtype=float),
+            self.wind_at(s.time), self._links, self.node_mass, self._scalars, self._J, self._J_inv,
+            self._gear, self._work, accel, d_omega, d_w, tension)
+        shear = self._work[4].copy()
+        return {"node_accelerations": accel, "body_angular_acceleration": d_omega,
+                "link_angular_accelerations": d_w, "tensions": tension, "shear": shear,
+                "anchor_tension": anchor_tension}
+
+    def tether_force(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None) -> np.ndarray:
+        """Force the tether exerts on the vehicle (N, NED): t_1 q_1 + s_1; zeros without a tether."""
+        if self.links == 0:
+            return np.zeros(3)
+        acc = self.accelerations(s, thrust, moment)
+        return acc["tensions"][0] * s.link_directions[0] + acc["shear"][0]
+
+    def link_tensions(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None) -> np.ndarray:
+        """Axial tension t_i in every link (N); negative means the rod is in compression."""
+        return self.accelerations(s, thrust, moment)["tensions"]
+
+    def anchor_force(self, s: State) -> np.ndarray:
+        """Force the anchor segment exerts on the last node (N, NED); zeros when free or slack."""
+        out = np.zeros((self.links + 1, 3))
+        if self.tether.anchor is None or self.links == 0:
+            return np.zeros(3)
+        F.anchor_force(self.node_positions(s), self.node_velocities(s), self._scalars, out)
+        return out[-1].copy()
+
+    # ----------------------------------------------------------------- kinematics and energy
+    def node_positions(self, s: State) -> np.ndarray:
+        """(n+1, 3) NED positions, row 0 the vehicle's centre of mass (m)."""
+        steps = s.link_directions * self.tether.link_length[:, None]
+        return np.vstack([s.position, s.position + np.cumsum(steps, axis=0)])
+
+    def node_velocities(self, s: State) -> np.ndarray:
+        """(n+1, 3) NED velocities, row 0 the vehicle (m/s)."""
+        rel = np.cross(s.link_rates, s.link_directions) * self.tether.link_length[:, None]
+        return np.vstack([s.velocity, s.velocity + np.cumsum(rel, axis=0)])
+
+    def link_angles(self, s: State) -> np.ndarray:
+        """Polar angle of every link from the downward vertical, acos(q_i . e3) (rad)."""
+        return np.arccos(np.clip(s.link_directions[:, 2], -1.0, 1.0))
+
+    def energy(self, s: State) -> float:
+        """Kinetic + gravity + joint springs + anchor spring + ground-contact springs (J)."""
+        g = self.environment.gravity
+        pos = self.node_positions(s)
+        vel = self.node_velocities(s)
+        kinetic = 0.5 * float(np.sum(self.node_mass * np.sum(vel**2, axis=1)))
+        kinetic += 0.5 * float(s.body_rates @ self._J @ s.body_rates)
+        gravity = -g * float(np.sum(self.node_mass * pos[:, 2]))
+        stiffness = self.tether.joint_stiffness()
+        if self.tether.model == "geometric":
+            springs = geometric_joint_energy(s.attitude, s.link_directions, stiffness)
+        else:
+            springs = paper_joint_energy(s.link_directions, stiffness)
+        anchor = F.anchor_energy(pos, self.tether.anchor, self.tether.anchor_stiffness,
+                                 self.tether.anchor_length)
+        return kinetic + gravity + springs + anchor + self.contact_energy(s)
+
+    def contact_energy(self, s: State) -> float:
+        """Elastic energy stored in the ground contacts (J); zero in the air or without ground."""
+        if not self.environment.ground_contact:
+            return 0.0
+        feet_z = s.position[2] + self.vehicle.gear_points @ s.attitude[2, :]
+        depth = np.clip(feet_z, 0.0, None)
+        energy = 0.5 * self.vehicle.gear_stiffness * float(np.sum(depth**2))
+        node_depth = np.clip(self.node_positions(s)[1:, 2], 0.0, None)
+        energy += 0.5 * self.environment.node_contact_frequency**2 * float(
+            np.sum(self.tether.node_mass * node_depth**2))
+        return energy
+
+    def total_mass(self) -> float:
+        return float(np.sum(self.node_mass))
+
+
+def hat(x: np.ndarray) -> np.ndarray:
+    """The skew matrix of x: hat(x) @ y == cross(x, y)."""
+    return np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]], [-x[1], x[0], 0.0]])
+
+
+def rotation_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Body FRD to NED rotation from Z-Y-X Euler angles (rad), the aerospace convention."""
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    return np.array([
+        [cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
+        [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
+        [-sp, sr * cp, cr * cp],
+    ])

@@ -1,0 +1,129 @@
+"""Rotors: frame geometry (the one home of it), motor lag, saturation, and the body wrench.
+
+A motor command u in [0, 1] is the normalised rotor speed the ESC is asked for (as in PX4's SITL
+motor models); thrust grows with speed squared, T = max_thrust * speed^2, and the rotor's drag
+torque is torque_coefficient * T, opposing its spin. Motor numbering follows PX4's airframe
+reference: quad-X 1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+CCW = 1.0  # spin direction seen from above; its reaction torque on the body is +z (FRD)
+CW = -1.0
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Where the rotors are (body FRD, m) and which way each spins (CCW +1, CW -1)."""
+
+    name: str
+    positions: np.ndarray  # (k, 2): x forward, y right
+    spin: np.ndarray  # (k,)
+
+    @property
+    def count(self) -> int:
+        return len(self.spin)
+
+
+def _ring(arm_length: float, angles_deg: list[float], spins: list[float], name: str) -> Frame:
+    angles = np.radians(angles_deg)
+    positions = arm_length * np.column_stack([np.cos(angles), np.sin(angles)])
+    return Frame(name=name, positions=positions, spin=np.array(spins, dtype=float))
+
+
+def quad_x(arm_length: float = 0.36) -> Frame:
+    """PX4 Quadrotor X: angles from forward, positive toward the right."""
+    return _ring(arm_length, [45.0, -135.0, -45.0, 135.0], [CCW, CCW, CW, CW], "quad_x")
+
+
+def octo_x(arm_length: float = 0.36) -> Frame:
+    """PX4 Octorotor X (octa_x): alternating spin around the ring, opposite rotors spin alike."""
+    return _ring(arm_length, [22.5, -157.5, 67.5, 157.5, -22.5, -112.5, -67.5, 112.5],
+                 [CCW, CCW, CW, CW, CW, CW, CCW, CCW], "octo_x")
+
+
+FRAMES = {"quad_x": quad_x, "octo_x": octo_x}
+
+
+def frame_by_name(name: str, arm_length: float) -> Frame:
+    if name not in FRAMES:
+        raise ValueError(f"frame must be one of {sorted(FRAMES)}, got {name!r}")
+    return FRAMES[name](arm_length)
+
+
+@dataclass(frozen=True)
+class RotorParams:
+    """Per-motor characteristics, the same for every motor of the frame."""
+
+    max_thrust: float = 12.0  # N per motor at command 1 (thrust-to-weight about 2 on Table 1's quad)
+    torque_coefficient: float = 0.016  # m: drag torque (N m) per newton of thrust
+    time_constant: float = 0.03  # s, first-order lag of rotor speed behind the command
+    health: np.ndarray | None = None  # (k,) thrust multipliers, 1 healthy, 0 failed; None all healthy
+
+    def __post_init__(self) -> None:
+        for name in ("max_thrust", "torque_coefficient", "time_constant"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"RotorParams.{name} must be > 0, got {value!r}")
+
+
+def allocation_matrix(frame: Frame, torque_coefficient: float) -> np.ndarray:
+    """(4, k) map from per-motor thrusts (N) to [f, Mx, My, Mz] (N, N m, body FRD).
+
+    A rotor at (x, y) pushing -T along body z gives the moment (x, y, 0) x (0, 0, -T) = (-y T, x T, 0).
+    """
+    x, y = frame.positions[:, 0], frame.positions[:, 1]
+    return np.vstack([np.ones(frame.count), -y, x, torque_coefficient * frame.spin])
+
+
+@dataclass
+class Rotors:
+    """The rotor set of one vehicle: commands in, body wrench out. Holds the rotor speeds (its state)."""
+
+    frame: Frame
+    params: RotorParams = field(default_factory=RotorParams)
+    speeds: np.ndarray = field(init=False)  # normalised 0..1
+
+    def __post_init__(self) -> None:
+        self.speeds = np.zeros(self.frame.count)
+        self._allocation = allocation_matrix(self.frame, self.params.torque_coefficient)
+        self._health = np.ones(self.frame.count) if self.params.health is None \
+            else np.array(self.params.health, dtype=float)
+
+    def set_health(self, motor: int, factor: float) -> None:
+        """Scale one motor's thrust (0 = failed). Motors are numbered from 0 here."""
+        if not 0 <= motor < self.frame.count:
+            raise ValueError(f"motor index must be 0..{self.frame.count - 1}, got {motor}")
+        self._health[motor] = min(max(float(factor), 0.0), 1.0)
+
+    @property
+    def health(self) -> np.ndarray:
+        return self._health.copy()
+
+    def step(self, commands: np.ndarray, dt: float) -> None:
+        """Advance the rotor speeds by dt toward the commands (exact first-order lag).
+
+        Commands outside 0..1 saturate; NaN is treated as 0 (a stopped motor).
+        """
+        u = np.clip(np.nan_to_num(np.asarray(commands, dtype=float), nan=0.0), 0.0, 1.0)
+        alpha = 1.0 - math.exp(-dt / self.params.time_constant)
+        self.speeds = self.speeds + alpha * (u - self.speeds)
+
+    def thrusts(self) -> np.ndarray:
+        """Per-motor thrust (N)."""
+        return self.params.max_thrust * self._health * self.speeds**2
+
+    def wrench(self) -> tuple[float, np.ndarray]:
+        """Total thrust f (N) and body moment M (N m, FRD) from the current rotor speeds."""
+        w = self._allocation @ self.thrusts()
+        return float(w[0]), w[1:4].copy()
+
+
+def commands_for_thrusts(thrusts: np.ndarray, max_thrust: float) -> np.ndarray:
+    """The steady-state commands that produce the given per-motor thrusts (inverse of T = Tmax u^2)."""
+    return np.sqrt(np.clip(np.asarray(thrusts, dtype=float) / max_thrust, 0.0, 1.0))
