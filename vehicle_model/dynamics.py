@@ -27,11 +27,12 @@ FOLDED_JOINT = 4
 _FOLD_COS = -1.0 + 1e-6
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def node_kinematics(r, v, Q, W, links, pos, vel):
     """Node positions r_i = r_{i-1} + l_i q_i and velocities v_i = v_{i-1} + l_i w_i x q_i (NED)."""
-    pos[0, :] = r
-    vel[0, :] = v
+    for a in range(3):  # explicit loops: numba slice assignment costs ~50 ns per tiny slice
+        pos[0, a] = r[a]
+        vel[0, a] = v[a]
     for i in range(Q.shape[0]):
         length = links[i, F.LINK_LENGTH]
         qx, qy, qz = Q[i, 0], Q[i, 1], Q[i, 2]
@@ -44,7 +45,7 @@ def node_kinematics(r, v, Q, W, links, pos, vel):
         vel[i + 1, 2] = vel[i, 2] + length * (wx * qy - wy * qx)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension):
     """Tension t_i in every link from the tridiagonal system; Thomas algorithm, O(n)."""
     n = Q.shape[0]
@@ -95,8 +96,12 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
         root_moment, scratch = work
     n = Q.shape[0]
     node_kinematics(r, v, Q, W, links, pos, vel)
-    force[:, :] = 0.0
-    body_moment[:] = 0.0
+    for k in range(n + 1):
+        for a in range(3):
+            force[k, a] = 0.0
+    for a in range(3):
+        body_moment[a] = 0.0
+        root_moment[a] = 0.0
     F.thrust_and_gravity(R, thrust, node_mass, scal[F.GRAVITY], force)
     if scal[F.VEHICLE_DRAG] != 0.0 or n > 0:
         F.quadratic_drag(vel, wind, scal[F.VEHICLE_DRAG], links, force)
@@ -109,7 +114,6 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
     if scal[F.ANCHOR] != 0.0 and n > 0:
         anchor_tension = F.anchor_force(pos, vel, scal, force)
     worst_cos = 1.0
-    root_moment[:] = 0.0
     if scal[F.TETHER_MODEL] == 0.0:
         worst_cos = geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch)
     else:
@@ -171,7 +175,7 @@ def make_work(n, gear_count):
             np.zeros(n), np.zeros((n, 3)), np.zeros(3), np.zeros(3), np.zeros(3))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _attitude_rate(R, omega, out):
     """dR/dt = R hat(Omega)."""
     for row in range(3):
@@ -181,7 +185,7 @@ def _attitude_rate(R, omega, out):
         out[row, 2] = a * omega[1] - b * omega[0]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _link_rate(Q, W, out):
     """dq_i/dt = w_i x q_i."""
     for i in range(Q.shape[0]):
@@ -190,7 +194,7 @@ def _link_rate(Q, W, out):
         out[i, 2] = W[i, 0] * Q[i, 1] - W[i, 1] * Q[i, 0]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def project(R, Q, W):
     """Back onto the manifold: R to SO(3) (two Newton polar steps), |q_i| = 1, w_i . q_i = 0."""
     RtR = np.empty((3, 3))
@@ -206,7 +210,9 @@ def project(R, Q, W):
                 for c in range(3):
                     acc -= 0.5 * R[a, c] * RtR[c, b]
                 Rn[a, b] = acc
-        R[:, :] = Rn
+        for a in range(3):
+            for b in range(3):
+                R[a, b] = Rn[a, b]
     for i in range(Q.shape[0]):
         norm = math.sqrt(Q[i, 0] ** 2 + Q[i, 1] ** 2 + Q[i, 2] ** 2)
         Q[i, 0] /= norm
@@ -233,29 +239,23 @@ def _state_rates(y, dy, n, thrust, moment, wind, links, node_mass, scal, J, J_in
     _, _, dR, d_omega, dQ, d_w = _views(dy, n)
     cos_t, _ = rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
                      work, accel, d_omega, d_w, tension)
-    dy[0:3] = v
-    dy[3:6] = accel[0]
+    for a in range(3):
+        dy[a] = v[a]
+        dy[3 + a] = accel[0, a]
     _attitude_rate(R, omega, dR)
     _link_rate(Q, W, dQ)
     return cos_t
 
 
 @njit(cache=True)
-def rk4_step(r, v, R, omega, Q, W, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
-             work):
-    """One classical RK4 step in the embedding space, then projection onto the manifold.
+def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear):
+    """One classical RK4 step of the flat state y (see state.py), then projection onto the manifold.
 
-    Returns the new (r, v, R, omega, Q, W) (views into one buffer), a status code and its index.
+    Returns the new flat state, a status code and the index it concerns.
     """
-    n = Q.shape[0]
-    size = 18 + 6 * n
-    y0 = np.empty(size)
-    y0[0:3] = r
-    y0[3:6] = v
-    y0[6:15] = R.ravel()
-    y0[15:18] = omega
-    y0[18:18 + 3 * n] = Q.ravel()
-    y0[18 + 3 * n:] = W.ravel()
+    size = y0.shape[0]
+    n = (size - 18) // 6
+    work = make_work(n, gear.shape[0])
     accel = np.empty((n + 1, 3))
     tension = np.empty(n)
     k = np.empty(size)
@@ -278,10 +278,10 @@ def rk4_step(r, v, R, omega, Q, W, dt, thrust, moment, wind, links, node_mass, s
         project(R_n, Q_n, W_n)
         if worst < _FOLD_COS:
             status = FOLDED_JOINT
-    return r_n, v_n, R_n, o_n, Q_n, W_n, status, index
+    return y1, status, index
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def check_finite(r, v, R, omega, Q, W):
     for a in range(3):
         if not (math.isfinite(r[a]) and math.isfinite(v[a])):

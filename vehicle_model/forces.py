@@ -44,7 +44,7 @@ LINK_DRAG = 4  # 0.5 rho Cd d l (kg/m), node i
 N_LINK_COLUMNS = 5
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def thrust_and_gravity(R, thrust, node_mass, g, force):
     """Rotor thrust -f R e3 on the vehicle, gravity m g e3 on every node."""
     for axis in range(3):
@@ -53,7 +53,7 @@ def thrust_and_gravity(R, thrust, node_mass, g, force):
         force[k, 2] += node_mass[k] * g
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def quadratic_drag(vel, wind, vehicle_drag, links, force):
     """-0.5 rho Cd A |v - wind| (v - wind) on the vehicle and on every node."""
     for k in range(vel.shape[0]):
@@ -69,14 +69,14 @@ def quadratic_drag(vel, wind, vehicle_drag, links, force):
         force[k, 2] -= coef * speed * uz
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _friction(normal, mu, vx, vy, v_eps):
     """Coulomb friction smoothed below v_eps: magnitude mu N |v| / sqrt(|v|^2 + v_eps^2)."""
     scale = mu * normal / math.sqrt(vx * vx + vy * vy + v_eps * v_eps)
     return -scale * vx, -scale * vy
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def gear_contact(r, v, R, omega, gear, k, c, mu, v_eps, force, body_moment):
     """Landing-gear feet against the ground z = 0: spring-damper normal force, smoothed friction."""
     for f in range(gear.shape[0]):
@@ -111,7 +111,7 @@ def gear_contact(r, v, R, omega, gear, k, c, mu, v_eps, force, body_moment):
         body_moment[2] += R[0, 2] * mx + R[1, 2] * my + R[2, 2] * mz
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def node_ground_contact(pos, vel, node_mass, k_per_kg, c_per_kg, mu, v_eps, force):
     """Tether nodes lying on the ground: mass-scaled spring-damper normal force, smoothed friction."""
     for node in range(1, pos.shape[0]):
@@ -128,7 +128,7 @@ def node_ground_contact(pos, vel, node_mass, k_per_kg, c_per_kg, mu, v_eps, forc
         force[node, 2] -= normal
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def anchor_force(pos, vel, scal, force):
     """The last node tied to the anchor point by an elastic segment that pulls only when stretched.
 

@@ -18,7 +18,7 @@ from vehicle_model.forces import LINK_DAMPING, LINK_STIFFNESS
 _SMALL_ANGLE = 1e-4
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _bend(ax, ay, az, bx, by, bz, k, c, dwx, dwy, dwz, out):
     """Moment on the outer member b of a joint: -k theta e - c dw, e = (a x b)/|a x b|.
 
@@ -38,7 +38,7 @@ def _bend(ax, ay, az, bx, by, bz, k, c, dwx, dwy, dwz, out):
     return cos_t
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch):
     """Frame-invariant bending: energy 0.5 k theta^2 on the angle between neighbours.
 
@@ -51,7 +51,8 @@ def geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch):
         tau[i, 0] = 0.0
         tau[i, 1] = 0.0
         tau[i, 2] = 0.0
-    root_moment[:] = 0.0
+    for a in range(3):
+        root_moment[a] = 0.0
     if n == 0:
         return worst
     k0 = links[0, LINK_STIFFNESS]
@@ -83,7 +84,7 @@ def geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch):
     return worst
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def paper_joint_moments(Q, W, links, epsilon, tau, polar, polar_rate, axis):
     """The paper's Eqs. (8) and (15), read consistently: springs and dampers on polar-angle differences.
 

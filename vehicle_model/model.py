@@ -49,7 +49,7 @@ class TetheredMulticopter:
         self._J = np.array(self.vehicle.inertia, dtype=float)
         self._J_inv = np.linalg.inv(self._J)
         self._gear = np.ascontiguousarray(self.vehicle.gear_points, dtype=float)
-        self._work = dynamics.make_work(n, len(self._gear))
+        self._work = dynamics.make_work(n, len(self._gear))  # scratch for accelerations()
         self._steady_wind = self.environment.wind.velocity(0.0) if self.environment.wind.is_steady else None
 
     # ----------------------------------------------------------------- packing for the kernels
@@ -101,15 +101,16 @@ class TetheredMulticopter:
         if moment is None:
             moment = np.zeros(3)
         wind = self.wind_at(s.time + 0.5 * dt)
-        r, v, R, om, Q, W, status, index = dynamics.rk4_step(
-            s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
-            float(dt), float(thrust), np.asarray(moment, dtype=float), wind, self._links, self.node_mass,
-            self._scalars, self._J, self._J_inv, self._gear, self._work)
+        if s.links != self.links:
+            raise ValueError(f"state has {s.links} links, the model {self.links}")
+        y, status, index = dynamics.rk4_step(
+            s.flat, float(dt), float(thrust), np.asarray(moment, dtype=float), wind, self._links,
+            self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
         time = s.time + dt
         if status != dynamics.OK:
             text = _STATUS_TEXT[status].format(index=index, link=index + 1)
             raise SimulationDiverged(text, time)
-        return State._trusted(r, v, R, om, Q, W, time)
+        return State.from_flat(y, self.links, time)
 
     def accelerations(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None) -> dict:
         """The right-hand side at s: node accelerations (n+1, 3), dOmega/dt (body), dw/dt (n, 3), tensions."""
