@@ -35,11 +35,12 @@ def horizontal(model: TetheredMulticopter, position: np.ndarray, heading: float 
 
 def landed(model: TetheredMulticopter, position_ne: np.ndarray = (0.0, 0.0),
            toward: np.ndarray | None = None, clearance: float = 0.002) -> State:
-    """Vehicle resting level on its gear at `position_ne`; the tether laid on the ground.
+    """Vehicle resting level on its gear at `position_ne`; the tether laid flat on the ground.
 
-    The first link drops from the centre of mass to just above the ground; the rest lie flat in a
-    zig-zag that heads toward `toward` (a NED point, the anchor by default) and folds back on itself
-    in lanes 0.3 m apart until all of it is laid, so that its length always fits.
+    Seen from above, the tether is laid on one circular arc from the vehicle to the anchor (or the
+    `toward` point), so the anchor segment starts relaxed and every joint bends by the same small
+    angle; the first link drops from the centre of mass to just above the ground. Without an anchor
+    it lies straight, heading north.
     """
     north, east = float(position_ne[0]), float(position_ne[1])
     height = model.vehicle.gear_height
@@ -47,26 +48,60 @@ def landed(model: TetheredMulticopter, position_ne: np.ndarray = (0.0, 0.0),
     n = model.links
     if n == 0:
         return with_links(position, np.zeros((0, 3)))
+    lengths = model.tether.link_length
     target = model.tether.anchor if toward is None else np.asarray(toward, dtype=float)
-    heading = np.array([1.0, 0.0]) if target is None else np.asarray(target[:2]) - position[:2]
+    heading = np.array([1.0, 0.0]) if target is None else np.asarray(target[:2], dtype=float) - position[:2]
     if np.linalg.norm(heading) < 1e-9:
         heading = np.array([1.0, 0.0])
     heading = heading / np.linalg.norm(heading)
-    side = np.array([-heading[1], heading[0]])
-    lengths = model.tether.link_length
-    lane = max(0.1, float(np.linalg.norm(target[:2] - position[:2]))) if target is not None else 2.0
+    drop = min(height - clearance, lengths[0])
+    flat = lengths.astype(float).copy()
+    flat[0] = np.sqrt(max(lengths[0] ** 2 - drop**2, 0.0))  # the first link's ground projection
+    if target is None:
+        plan = np.tile(heading, (n, 1))
+    else:
+        plan = _arc_directions(position[:2], np.asarray(target[:2], dtype=float), flat)
     directions = np.zeros((n, 3))
-    drop = height - clearance
-    first = lengths[0]
-    horizontal_first = np.sqrt(max(first**2 - drop**2, 0.0))
-    directions[0] = [*(heading * horizontal_first), min(drop, first)]
-    along, sign = horizontal_first, 1.0
-    for i in range(1, n):
-        step = lengths[i]
-        if (sign > 0 and along + step > lane) or (sign < 0 and along - step < 0.0):
-            directions[i] = [*side, 0.0]  # turn into the next lane
-            sign = -sign
-            continue
-        directions[i] = [*(heading * sign), 0.0]
-        along += sign * step
+    directions[:, :2] = plan
+    directions[0] = [*(plan[0] * flat[0]), drop]
     return with_links(position, directions)
+
+
+def _arc_directions(start: np.ndarray, end: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Unit 2-D directions of chords of the given lengths, inscribed in one circle, from start to end.
+
+    The radius is found by bisection so that the chain closes on `end`; the arc is the long way round
+    when the chain is much longer than the distance (a loop of tether lying beside the winch).
+    """
+    chord = end - start
+    distance = float(np.linalg.norm(chord))
+    total = float(np.sum(lengths))
+    if distance >= total:
+        raise ValueError(f"the tether ({total:.2f} m on the ground) cannot reach the anchor "
+                         f"{distance:.2f} m away")
+    along = chord / distance if distance > 1e-9 else np.array([1.0, 0.0])
+
+    def closing_distance(radius: float) -> float:
+        sweep = float(np.sum(2.0 * np.arcsin(np.minimum(lengths / (2.0 * radius), 1.0))))
+        return 2.0 * radius * abs(np.sin(0.5 * sweep))
+
+    # Long-way arcs: sweep between pi and 2 pi; closing distance grows with the radius there.
+    low = float(np.max(lengths)) / 2.0 + 1e-12
+    high = total / np.pi
+    if closing_distance(high) < distance:  # short chain relative to the distance: take the minor arc
+        low, high = high, 1e6
+    for _ in range(200):
+        mid = 0.5 * (low + high)
+        if closing_distance(mid) < distance:
+            low = mid
+        else:
+            high = mid
+    radius = 0.5 * (low + high)
+    steps = 2.0 * np.arcsin(np.minimum(lengths / (2.0 * radius), 1.0))
+    sweep = float(np.sum(steps))
+    # Chord k turns by the cumulative angle; the first chord leaves at -(sweep/2 - steps[0]/2) from
+    # the start-to-end line, so that the arc is symmetric about the chord's perpendicular bisector.
+    angles = -0.5 * sweep + np.cumsum(steps) - 0.5 * steps
+    cos_a, sin_a = np.cos(angles), np.sin(angles)
+    side = np.array([-along[1], along[0]])
+    return np.column_stack([cos_a * along[0] + sin_a * side[0], cos_a * along[1] + sin_a * side[1]])
