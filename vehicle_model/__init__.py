@@ -1,5 +1,11 @@
 """Dynamics of a tethered multicopter: rigid body plus a chain of n rigid links (docs/physics.md)."""
 
+from vehicle_model.kernel_cache import invalidate_stale_cache
+
+invalidate_stale_cache()  # before the compiled kernels are imported
+
+# ruff: noqa: E402
+
 from vehicle_model.model import SimulationDiverged, TetheredMulticopter, hat, rotation_from_euler
 from vehicle_model.params import Environment, TetherParams, VehicleParams
 from vehicle_model.state import State

@@ -255,6 +255,11 @@ def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gea
     """
     size = y0.shape[0]
     n = (size - 18) // 6
+    # A state that arrives broken is named as it is: one step later the NaN is everywhere.
+    r0, v0, R0, o0, Q0, W0 = _views(y0, n)
+    status, index = check_finite(r0, v0, R0, o0, Q0, W0)
+    if status != OK:
+        return y0.copy(), status, index
     work = make_work(n, gear.shape[0])
     accel = np.empty((n + 1, 3))
     tension = np.empty(n)

@@ -62,6 +62,12 @@ def geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch):
         ox = R[0, 0] * omega[0] + R[0, 1] * omega[1] + R[0, 2] * omega[2]
         oy = R[1, 0] * omega[0] + R[1, 1] * omega[1] + R[1, 2] * omega[2]
         oz = R[2, 0] * omega[0] + R[2, 1] * omega[1] + R[2, 2] * omega[2]
+        # Only the turn across link 1 is damped: a link has no spin of its own, so the vehicle turning
+        # about q_1 (yaw over a hanging tether) moves nothing and would otherwise meet an unreacted moment.
+        along = ox * Q[0, 0] + oy * Q[0, 1] + oz * Q[0, 2]
+        ox -= along * Q[0, 0]
+        oy -= along * Q[0, 1]
+        oz -= along * Q[0, 2]
         cos_t = _bend(R[0, 2], R[1, 2], R[2, 2], Q[0, 0], Q[0, 1], Q[0, 2], k0, c0,
                       W[0, 0] - ox, W[0, 1] - oy, W[0, 2] - oz, scratch)
         if k0 != 0.0 and cos_t < worst:
@@ -84,14 +90,28 @@ def geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch):
     return worst
 
 
+@njit(cache=True)
+def regularised_polar_angle(sin_theta, cos_theta, epsilon):
+    """phi(theta) with dphi/dtheta = sin^2/(sin^2 + eps^2): the polar angle, flattened near the vertical.
+
+    Closed form: phi = theta - eps/sqrt(1 + eps^2) atan2(sqrt(1 + eps^2) sin, eps cos), continuous
+    on [0, pi]. Far from the vertical phi = theta (1 - O(eps)); at the vertical its gradient vanishes,
+    so the moment -dV/dphi dphi/dtheta / sin stays finite.
+    """
+    c = math.sqrt(1.0 + epsilon * epsilon)
+    theta = math.atan2(sin_theta, cos_theta)
+    return theta - epsilon / c * math.atan2(c * sin_theta, epsilon * cos_theta)
+
+
 @njit(cache=True, inline="always")
 def paper_joint_moments(Q, W, links, epsilon, tau, polar, polar_rate, axis):
     """The paper's Eqs. (8) and (15), read consistently: springs and dampers on polar-angle differences.
 
-    Energy 0.5 sum_j k_j (theta_j - theta_{j+1})^2 with theta_0 = 0, dissipation likewise on the
-    rates. dtheta_i = -u_i . xi_i for a rotation xi_i of link i, with u_i = (q_i x e3)/sin(theta_i);
-    1/sin is regularised as sin/(sin^2 + eps^2) so the moment fades instead of blowing up at the
-    vertical. The same u_i defines the polar rate, so the dampers dissipate exactly.
+    Energy 0.5 sum_j k_j (phi_j - phi_{j+1})^2 with phi_0 = 0, dissipation likewise on the rates, where
+    phi is the regularised polar angle (see `regularised_polar_angle`): a rotation xi_i of link i changes
+    it by -u_i . xi_i with u_i = (q_i x e3) sin/(sin^2 + eps^2), which fades at the vertical instead of
+    blowing up like (q_i x e3)/sin. Springs and dampers both use the same phi, so the springs are exactly
+    conservative and the dampers exactly dissipative.
     """
     n = Q.shape[0]
     for i in range(n):
@@ -102,7 +122,7 @@ def paper_joint_moments(Q, W, links, epsilon, tau, polar, polar_rate, axis):
         axis[i, 0] = cx * scale
         axis[i, 1] = cy * scale
         axis[i, 2] = 0.0
-        polar[i] = math.acos(min(1.0, max(-1.0, Q[i, 2])))
+        polar[i] = regularised_polar_angle(s, Q[i, 2], epsilon)
         polar_rate[i] = -(axis[i, 0] * W[i, 0] + axis[i, 1] * W[i, 1])
     for i in range(n):
         # d/dtheta_i of the energy, and d/dtheta_i' of the dissipation (joint i-1 and joint i).
@@ -127,10 +147,10 @@ def geometric_joint_energy(attitude: np.ndarray, Q: np.ndarray, stiffness: np.nd
     return float(0.5 * np.sum(stiffness * theta**2))
 
 
-def paper_joint_energy(Q: np.ndarray, stiffness: np.ndarray) -> float:
-    """0.5 sum_j k_j (theta_j - theta_{j+1})^2 on polar angles, theta_0 = 0 (J)."""
+def paper_joint_energy(Q: np.ndarray, stiffness: np.ndarray, epsilon: float) -> float:
+    """0.5 sum_j k_j (phi_j - phi_{j+1})^2 on regularised polar angles, phi_0 = 0 (J)."""
     if len(Q) == 0:
         return 0.0
-    polar = np.arccos(np.clip(Q[:, 2], -1.0, 1.0))
+    polar = np.array([regularised_polar_angle(float(np.hypot(q[0], q[1])), float(q[2]), epsilon) for q in Q])
     diff = polar - np.concatenate([[0.0], polar[:-1]])
     return float(0.5 * np.sum(stiffness * diff**2))

@@ -98,13 +98,16 @@ class TetheredMulticopter:
         The wind is sampled once per step, at its midpoint. Raises SimulationDiverged when the new
         state is not finite or a joint with a spring folds back on itself.
         """
-        if moment is None:
-            moment = np.zeros(3)
+        moment = np.zeros(3) if moment is None else np.asarray(moment, dtype=float)
+        if not (math.isfinite(thrust) and math.isfinite(dt) and dt > 0.0 and moment.shape == (3,)
+                and math.isfinite(moment[0]) and math.isfinite(moment[1]) and math.isfinite(moment[2])):
+            raise ValueError(f"step needs a finite dt > 0, thrust and 3-vector moment; got dt={dt!r}, "
+                             f"thrust={thrust!r}, moment={moment!r}")
         wind = self.wind_at(s.time + 0.5 * dt)
         if s.links != self.links:
             raise ValueError(f"state has {s.links} links, the model {self.links}")
         y, status, index = dynamics.rk4_step(
-            s.flat, float(dt), float(thrust), np.asarray(moment, dtype=float), wind, self._links,
+            s.flat, float(dt), float(thrust), moment, wind, self._links,
             self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
         time = s.time + dt
         if status != dynamics.OK:
@@ -115,6 +118,8 @@ class TetheredMulticopter:
     def accelerations(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None) -> dict:
         """The right-hand side at s: node accelerations (n+1, 3), dOmega/dt (body), dw/dt (n, 3), tensions."""
         n = self.links
+        if s.links != n:  # the compiled kernel does not bounds-check: a mismatch reads past the arrays
+            raise ValueError(f"state has {s.links} links, the model {n}")
         accel, d_omega, d_w, tension = np.empty((n + 1, 3)), np.empty(3), np.empty((n, 3)), np.empty(n)
         _, anchor_tension = dynamics.rates(
             s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
@@ -172,7 +177,7 @@ class TetheredMulticopter:
         if self.tether.model == "geometric":
             springs = geometric_joint_energy(s.attitude, s.link_directions, stiffness)
         else:
-            springs = paper_joint_energy(s.link_directions, stiffness)
+            springs = paper_joint_energy(s.link_directions, stiffness, self.tether.paper_epsilon)
         anchor = F.anchor_energy(pos, self.tether.anchor, self.tether.anchor_stiffness,
                                  self.tether.anchor_length)
         return kinetic + gravity + springs + anchor + self.contact_energy(s)

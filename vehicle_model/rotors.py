@@ -44,7 +44,7 @@ def quad_x(arm_length: float = 0.36) -> Frame:
 def octo_x(arm_length: float = 0.36) -> Frame:
     """PX4 Octorotor X (octa_x): alternating spin around the ring, opposite rotors spin alike."""
     return _ring(arm_length, [22.5, -157.5, 67.5, 157.5, -22.5, -112.5, -67.5, 112.5],
-                 [CCW, CCW, CW, CW, CW, CW, CCW, CCW], "octo_x")
+                 [CW, CW, CCW, CCW, CCW, CCW, CW, CW], "octo_x")  # PX4 octa_x: motor 1 front-right CW
 
 
 FRAMES = {"quad_x": quad_x, "octo_x": octo_x}
