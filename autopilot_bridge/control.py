@@ -1,0 +1,261 @@
+"""Position PD, attitude PD on SO(3) and the mixer: pure functions of the estimate and the gains.
+
+Position (Santos et al. 2013): the desired thrust vector is
+
+    F = m (-Kp e_p - Kd e_v) - m g e3 - F_ext          (NED, e = estimate - setpoint)
+
+written here as PX4's cascade, velocity setpoint v_sp = Kpos (p_sp - p) + v_ff (clamped to the
+speed limits), then a = Kvel (v_sp - v): in the unclamped region that is exactly the PD with
+Kp = Kvel Kpos and Kd = Kvel, and the clamp bounds the approach speed. F_ext is the feed-forward of
+the external force (the hover thrust estimate's extra weight, or the full tether force estimate).
+An optional integral term acts on the velocity error. The thrust vector is then constrained:
+upward thrust between the MPC_THR_MIN and MPC_THR_MAX fractions, tilt at most MPC_TILTMAX_AIR,
+the vertical component kept first.
+
+Attitude (Lee et al. geometric PD): e_R = 1/2 vee(Rd^T R - R^T Rd), rate setpoint -Katt e_R, then
+M = J Krate (w_sp - w) + w x J w, body FRD.
+
+Mixer: the inverse of the quad-X allocation [f, Mx, My, Mz] = A t, with thrust priority: collective
+first, roll and pitch scaled down until every motor fits in [0, Tmax], yaw last with what is left.
+Commands u = sqrt(t / Tmax) because the motors give T = Tmax u^2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot_bridge.params import ParamTable
+from autopilot_bridge.rotation import cross, norm, to_euler, vee
+from autopilot_bridge.topics import Setpoint, TetherEstimate
+
+E3 = np.array([0.0, 0.0, 1.0])
+# PX4 quad-X: angle of each rotor from forward (positive to the right) and its spin (CCW +1, CW -1).
+QUAD_X_ANGLES_DEG = (45.0, -135.0, -45.0, 135.0)
+QUAD_X_SPIN = (1.0, 1.0, -1.0, -1.0)
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Everything the controllers need, derived once from the parameter table when it changes."""
+
+    mass: float
+    gravity: float
+    inertia: np.ndarray  # (3,) diagonal, kg m^2
+    pos_p: np.ndarray  # (3,) 1/s
+    vel_p: np.ndarray  # (3,) 1/s
+    vel_i: np.ndarray  # (3,) 1/s^2
+    integral_limit: np.ndarray  # (3,) m/s^2
+    thrust_min: float  # N
+    thrust_max: float  # N
+    tilt_max: float  # rad
+    xy_speed_max: float  # m/s
+    att_p: np.ndarray  # (3,) 1/s
+    rate_p: np.ndarray  # (3,) 1/s
+    rate_max: np.ndarray  # (3,) rad/s
+    motor_thrust_max: float  # N
+    allocation: np.ndarray  # (4, 4)
+    allocation_inverse: np.ndarray  # (4, 4)
+
+    @classmethod
+    def from_params(cls, p: ParamTable) -> Gains:
+        total_max = 4.0 * p["MOT_THRUST_MAX"]
+        A = allocation_matrix(p["VEH_ARM_LEN"], p["MOT_TORQUE_COEF"])
+        vel_p = np.array([p["MPC_XY_VEL_P_ACC"]] * 2 + [p["MPC_Z_VEL_P_ACC"]])
+        pos_p = np.array([p["MPC_XY_P"]] * 2 + [p["MPC_Z_P"]])
+        return cls(
+            mass=p["VEH_MASS"],
+            gravity=p["VEH_GRAVITY"],
+            inertia=np.array([p["VEH_IXX"], p["VEH_IYY"], p["VEH_IZZ"]]),
+            pos_p=pos_p,
+            vel_p=vel_p,
+            vel_i=np.array([p["MPC_XY_VEL_I_ACC"]] * 2 + [p["MPC_Z_VEL_I_ACC"]]),
+            integral_limit=vel_p * pos_p * p["MPC_XY_ERR_MAX"],
+            thrust_min=p["MPC_THR_MIN"] * total_max,
+            thrust_max=p["MPC_THR_MAX"] * total_max,
+            tilt_max=math.radians(p["MPC_TILTMAX_AIR"]),
+            xy_speed_max=p["MPC_XY_VEL_MAX"],
+            att_p=np.array([p["MC_ROLL_P"], p["MC_PITCH_P"], p["MC_YAW_P"]]),
+            rate_p=np.array([p["MC_ROLLRATE_P"], p["MC_PITCHRATE_P"], p["MC_YAWRATE_P"]]),
+            rate_max=np.radians([p["MC_ROLLRATE_MAX"], p["MC_PITCHRATE_MAX"], p["MC_YAWRATE_MAX"]]),
+            motor_thrust_max=p["MOT_THRUST_MAX"],
+            allocation=A,
+            allocation_inverse=np.linalg.inv(A),
+        )
+
+
+def allocation_matrix(arm_length: float, torque_coefficient: float) -> np.ndarray:
+    """(4, 4) map from motor thrusts (N) to [f, Mx, My, Mz] (body FRD) for PX4's quad-X.
+
+    A rotor at (x, y) pushing along -z makes the moment (-y T, x T, 0); its drag torque on the body
+    is spin * c * T about body z (CCW rotors, spin +1, yaw the body toward +z in FRD).
+    """
+    angles = np.radians(QUAD_X_ANGLES_DEG)
+    x, y = arm_length * np.cos(angles), arm_length * np.sin(angles)
+    return np.vstack([np.ones(4), -y, x, torque_coefficient * np.array(QUAD_X_SPIN)])
+
+
+def _clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    n = math.hypot(*v)
+    return v * (limit / n) if n > limit else v
+
+
+def velocity_setpoint(
+    position: np.ndarray,
+    position_sp: np.ndarray,
+    velocity_ff: np.ndarray,
+    pos_p: np.ndarray,
+    xy_max: float,
+    up_max: float,
+    down_max: float,
+) -> np.ndarray:
+    """v_sp = Kpos (p_sp - p) + v_ff, horizontal norm <= xy_max, -up_max <= v_z <= down_max.
+
+    Axes whose position setpoint is NaN are velocity-controlled: only the feed-forward is used.
+    """
+    error = np.where(np.isnan(position_sp), 0.0, position_sp - position)
+    v = pos_p * error + velocity_ff
+    v[:2] = _clamp_norm(v[:2], xy_max)
+    v[2] = min(max(v[2], -up_max), down_max)
+    return v
+
+
+def constrain_thrust(F: np.ndarray, thrust_min: float, thrust_max: float, tilt_max: float) -> np.ndarray:
+    """Keep the thrust vector realisable: upward, between limits, tilt bounded, vertical first."""
+    up = min(-F[2], thrust_max)
+    up = max(up, thrust_min * math.cos(tilt_max))
+    horizontal = F[:2].copy()
+    h_limit = up * math.tan(tilt_max)
+    room = math.sqrt(max(thrust_max**2 - up**2, 0.0))
+    horizontal = _clamp_norm(horizontal, min(h_limit, room))
+    out = np.array([horizontal[0], horizontal[1], -up])
+    n = norm(out)
+    if n < thrust_min:
+        out *= thrust_min / max(n, 1e-9)
+    return out
+
+
+def thrust_vector(
+    velocity: np.ndarray, velocity_sp: np.ndarray, integral: np.ndarray, external_force: np.ndarray, g: Gains
+) -> np.ndarray:
+    """The unconstrained desired thrust (N, NED): m a_sp - m g e3 - F_ext, a_sp = Kvel e_v + I."""
+    accel_sp = g.vel_p * (velocity_sp - velocity) + integral
+    return g.mass * accel_sp - g.mass * g.gravity * E3 - external_force
+
+
+def update_integral(
+    integral: np.ndarray, velocity: np.ndarray, velocity_sp: np.ndarray, dt: float, g: Gains, saturated: bool
+) -> np.ndarray:
+    """Integral of the velocity error (m/s^2), frozen while the thrust is saturated, clamped."""
+    if saturated or not np.any(g.vel_i):
+        return integral
+    new = integral + g.vel_i * (velocity_sp - velocity) * dt
+    return np.clip(new, -g.integral_limit, g.integral_limit)
+
+
+def attitude_from_thrust(F: np.ndarray, yaw: float) -> np.ndarray:
+    """The attitude whose body -z axis points along F, with the given heading (Lee's construction)."""
+    n = norm(F)
+    b3 = -F / n if n > 1e-9 else E3.copy()
+    c = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    b2 = cross(b3, c)
+    n2 = norm(b2)
+    if n2 < 1e-6:  # thrust horizontal along the heading: pick any perpendicular
+        b2 = cross(b3, np.array([-math.sin(yaw), math.cos(yaw), 0.0]))
+        n2 = norm(b2)
+    b2 /= n2
+    b1 = cross(b2, b3)
+    return np.column_stack([b1, b2, b3])
+
+
+def attitude_moment(
+    R: np.ndarray, R_sp: np.ndarray, rates: np.ndarray, yaw_rate_ff: float, g: Gains
+) -> np.ndarray:
+    """Body moment (N m, FRD) that drives R to R_sp: geometric attitude P, rate P, gyroscopic term."""
+    e_R = 0.5 * vee(R_sp.T @ R - R.T @ R_sp)
+    rate_sp = -g.att_p * e_R
+    rate_sp[2] += yaw_rate_ff
+    rate_sp = np.clip(rate_sp, -g.rate_max, g.rate_max)
+    J = g.inertia
+    return J * (g.rate_p * (rate_sp - rates)) + cross(rates, J * rates)
+
+
+def _fit_scale(base: np.ndarray, delta: np.ndarray, upper: float) -> float:
+    """Largest s in [0, 1] with 0 <= base + s delta <= upper for every motor."""
+    s = 1.0
+    for b, d in zip(base, delta, strict=True):
+        if d > 1e-12:
+            s = min(s, (upper - b) / d)
+        elif d < -1e-12:
+            s = min(s, -b / d)
+    return max(0.0, s)
+
+
+def mix(collective: float, moment: np.ndarray, g: Gains) -> tuple[np.ndarray, bool]:
+    """Motor commands (0..1) for a collective thrust (N) and body moment; True if anything was cut."""
+    tmax = g.motor_thrust_max
+    inverse = g.allocation_inverse
+    base = np.clip(inverse[:, 0] * collective, 0.0, tmax)
+    roll_pitch = inverse[:, 1] * moment[0] + inverse[:, 2] * moment[1]
+    s_rp = _fit_scale(base, roll_pitch, tmax)
+    thrusts = base + s_rp * roll_pitch
+    yaw = inverse[:, 3] * moment[2]
+    s_y = _fit_scale(thrusts, yaw, tmax)
+    thrusts = np.clip(thrusts + s_y * yaw, 0.0, tmax)
+    saturated = s_rp < 1.0 or s_y < 1.0 or collective > 4.0 * tmax or collective < 0.0
+    return np.sqrt(thrusts / tmax), saturated
+
+
+@dataclass(frozen=True)
+class PositionOutput:
+    """One step of the position loop."""
+
+    thrust_vector: np.ndarray  # N, NED, after the constraints
+    attitude_setpoint: np.ndarray  # R, body FRD -> NED
+    velocity_setpoint: np.ndarray  # m/s NED
+    integral: np.ndarray  # m/s^2, the new integral state
+    saturated: bool
+
+
+def feedforward_force(tether: TetherEstimate, use_hover_estimate: bool, use_tether_force: bool) -> np.ndarray:
+    """F_ext of the position law: the whole tether-force estimate, or its slow vertical part, or none."""
+    if use_tether_force and tether.valid:
+        return tether.force_ned.copy()
+    if use_hover_estimate:
+        return np.array([0.0, 0.0, tether.weight_offset])
+    return np.zeros(3)
+
+
+def position_control(
+    position: np.ndarray,
+    velocity: np.ndarray,
+    attitude: np.ndarray,
+    sp: Setpoint,
+    integral: np.ndarray,
+    external_force: np.ndarray,
+    dt: float,
+    g: Gains,
+) -> PositionOutput:
+    """The whole position loop: velocity setpoint, thrust vector, constraints, integral, attitude setpoint.
+
+    A `level` setpoint drops the horizontal thrust (no horizontal control); a NaN yaw keeps the heading.
+    """
+    v_sp = velocity_setpoint(
+        position,
+        sp.position,
+        sp.velocity,
+        g.pos_p,
+        sp.max_horizontal_speed,
+        sp.max_up_speed,
+        sp.max_down_speed,
+    )
+    F = thrust_vector(velocity, v_sp, integral, external_force, g)
+    if sp.level:
+        F[:2] = 0.0
+    F_c = constrain_thrust(F, g.thrust_min, g.thrust_max, g.tilt_max)
+    saturated = norm(F - F_c) > 1e-6
+    new_integral = update_integral(integral, velocity, v_sp, dt, g, saturated)
+    yaw = sp.yaw if math.isfinite(sp.yaw) else to_euler(attitude)[2]
+    return PositionOutput(F_c, attitude_from_thrust(F_c, yaw), v_sp, new_integral, saturated)

@@ -1,0 +1,370 @@
+"""State estimation: attitude from gyro/accel/mag, position and velocity from GPS/baro/accel.
+
+Attitude: a Mahony complementary filter on SO(3). The gyro is integrated; the accelerometer pulls
+roll and pitch toward its gravity direction (trusted only when the specific force is near 1 g, so
+manoeuvres do not tilt the estimate); the magnetometer corrects heading only, through the yaw axis
+alone, so a disturbed field never tilts the vehicle; a slow integral learns the gyro bias.
+
+Position: per NED axis a 3-state Kalman filter [position, velocity, accelerometer bias] driven by
+the accelerometer rotated to NED, corrected by GPS position and velocity and by baro altitude. The
+local origin (NED zero) is the first good GPS fix.
+
+With EST_USE_TRUTH = 1 the simulator's HIL_STATE_QUATERNION replaces both, for comparisons.
+No I/O here: samples in, a VehicleEstimate out.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from autopilot_bridge import geo, rotation
+from autopilot_bridge.params import ParamTable
+from autopilot_bridge.rotation import cross, norm
+from autopilot_bridge.topics import GpsSample, ImuSample, TruthSample, VehicleEstimate
+
+BARO_FIELDS = 512 | 2048 | 4096
+MAG_FIELDS = 448
+ATTITUDE_SETTLE_S = 1.0  # s of samples before the attitude estimate may be called converged
+CONVERGED_TILT_ERROR = 0.05  # rad, accelerometer disagreement below which the attitude counts as settled
+DIVERGED_TILT_ERROR = 0.5  # rad, disagreement (at about 1 g) that, held DIVERGED_TIME_S, unlatches it
+DIVERGED_TIME_S = 2.0
+MOTION_ACCEL_TAU = 0.15  # s, low-pass of the GPS-velocity derivative
+MAX_GPS_EPH_FOR_ORIGIN = 5.0  # m
+POSITION_VARIANCE_OK = 4.0  # m^2, horizontal position variance below which the position is usable
+
+
+class AttitudeFilter:
+    """Mahony filter. State: R (body -> NED) and the gyro bias (rad/s, body)."""
+
+    def __init__(self) -> None:
+        self.R = np.eye(3)
+        self.gyro_bias = np.zeros(3)
+        self.initialised = False
+        self.settled_time = 0.0  # s of consecutive agreement with the accelerometer
+        self.tilt_error = math.inf  # rad, last accelerometer disagreement
+        self.converged = False  # latched once settled; cleared only by a lasting gross disagreement
+        self.disagreement_time = 0.0  # s of consecutive gross disagreement (with |accel| near 1 g)
+
+    def reset(self) -> None:
+        self.__init__()
+
+    def initialise(self, accel: np.ndarray, mag: np.ndarray, declination: float) -> bool:
+        """Roll and pitch from the accelerometer, yaw from the tilt-compensated magnetometer."""
+        if norm(accel) < 1.0:
+            return False
+        roll = math.atan2(-accel[1], -accel[2])
+        pitch = math.atan2(accel[0], math.hypot(accel[1], accel[2]))
+        tilt = rotation.from_euler(roll, pitch, 0.0)
+        yaw = 0.0
+        if norm(mag) > 1e-3:
+            h = tilt @ mag
+            yaw = math.atan2(-h[1], h[0]) + declination
+        self.R = rotation.from_euler(roll, pitch, yaw)
+        self.initialised = True
+        return True
+
+    def update(
+        self,
+        dt: float,
+        gyro: np.ndarray,
+        accel: np.ndarray,
+        mag: np.ndarray | None,
+        gravity: float,
+        w_acc: float,
+        w_mag: float,
+        w_bias: float,
+        declination: float,
+        motion_accel_ned: np.ndarray,
+    ) -> np.ndarray:
+        """Advance by dt; returns the bias-corrected body rates (rad/s).
+
+        `motion_accel_ned` is the vehicle's kinematic acceleration as far as it is known (from GPS
+        velocity): the accelerometer then points along g e3 - a rather than along gravity alone, and
+        subtracting it keeps accelerations from tilting the estimate (PX4's ATT_ACC_COMP).
+        """
+        correction = np.zeros(3)
+        norm_a = norm(accel)
+        reference = np.array([0.0, 0.0, gravity]) - motion_accel_ned
+        norm_ref = norm(reference)
+        down_est = self.R.T @ (reference / norm_ref)  # expected specific-force direction, body axes
+        if norm_a > 1e-3:
+            down_meas = -accel / norm_a
+            tilt_err = cross(down_meas, down_est)
+            self.tilt_error = norm(tilt_err)
+            if abs(norm_a - norm_ref) < 0.25 * gravity:
+                correction += w_acc * tilt_err
+                gross = self.tilt_error > DIVERGED_TILT_ERROR
+                self.disagreement_time = self.disagreement_time + dt if gross else 0.0
+        if mag is not None and w_mag > 0.0 and norm(mag) > 1e-3:
+            h = self.R @ mag
+            if math.hypot(h[0], h[1]) > 1e-3:
+                heading_err = rotation.wrap_pi(declination - math.atan2(h[1], h[0]))
+                correction += w_mag * heading_err * self.R[2, :]  # about NED down, in body axes
+        self.gyro_bias -= w_bias * correction * dt
+        rates = gyro - self.gyro_bias
+        self.R = self.R @ rotation.exp_so3((rates + correction) * dt)
+        if self.tilt_error < CONVERGED_TILT_ERROR:
+            self.settled_time += dt
+        else:
+            self.settled_time = 0.0
+        if self.settled_time >= ATTITUDE_SETTLE_S:
+            self.converged = True
+        if self.disagreement_time >= DIVERGED_TIME_S or not np.all(np.isfinite(self.R)):
+            self.converged = False
+        return rates
+
+    def renormalise(self) -> None:
+        self.R = rotation.orthonormalize(self.R)
+
+
+class PositionFilter:
+    """Three independent [p, v, accel bias] Kalman filters, one per NED axis, run side by side."""
+
+    def __init__(self) -> None:
+        self.x = np.zeros((3, 3))  # axis x (position, velocity, bias)
+        self.P = np.tile(np.diag([100.0, 10.0, 0.1]), (3, 1, 1))
+        self.initialised = False
+        self._cached_key: tuple | None = None
+        self._cached: tuple = ()
+
+    def reset(self, position: np.ndarray, velocity: np.ndarray) -> None:
+        self.x[:, 0] = position
+        self.x[:, 1] = velocity
+        self.x[:, 2] = 0.0
+        self.P = np.tile(np.diag([1.0, 0.5, 0.05]), (3, 1, 1))
+        self.initialised = True
+
+    def predict(self, dt: float, accel_ned: np.ndarray, accel_noise: float, bias_noise: float) -> None:
+        F, FT, Q = self._transition(dt, accel_noise, bias_noise)
+        a = accel_ned - self.x[:, 2]
+        self.x[:, 0] += self.x[:, 1] * dt + 0.5 * a * dt * dt
+        self.x[:, 1] += a * dt
+        self.P = F @ self.P @ FT + Q
+
+    def _transition(self, dt: float, accel_noise: float, bias_noise: float) -> tuple:
+        """F, F^T and Q for one step; the sensor period hardly ever changes, so they are kept."""
+        key = (dt, accel_noise, bias_noise)
+        if self._cached_key != key:
+            F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
+            G = np.array([0.5 * dt * dt, dt, 0.0])
+            Q = np.outer(G, G) * accel_noise**2
+            Q[2, 2] += bias_noise**2 * dt
+            self._cached_key, self._cached = key, (F, F.T.copy(), Q)
+        return self._cached
+
+    def correct(
+        self, state: int, measured: np.ndarray, variance: np.ndarray, axes: slice = slice(0, 3)
+    ) -> np.ndarray:
+        """Scalar update of one state (0 position, 1 velocity) on the chosen axes; returns innovations."""
+        P = self.P[axes]
+        innovation = measured - self.x[axes, state]
+        s = P[:, state, state] + variance
+        K = P[:, :, state] / s[:, None]
+        self.x[axes] += K * innovation[:, None]
+        self.P[axes] = P - K[:, :, None] * P[:, state, None, :]
+        return innovation
+
+
+class Estimator:
+    """Fuses the HAL's samples into a VehicleEstimate, preallocated and updated in place."""
+
+    def __init__(self, params: ParamTable) -> None:
+        self.params = params
+        self.attitude = AttitudeFilter()
+        self.position = PositionFilter()
+        self.estimate = VehicleEstimate()
+        self.last_imu_usec = -1
+        self.last_gps_usec = -1
+        self.last_truth: TruthSample | None = None
+        self.baro_offset = math.nan  # baro altitude at NED z = 0
+        self.motion_accel = np.zeros(3)  # m/s^2 NED, low-passed derivative of the GPS velocity
+        self._gps_velocity: tuple[int, np.ndarray] | None = None
+        self.renormalise_counter = 0
+
+    def reset(self) -> None:
+        """Forget everything: the simulator restarted or time ran backwards."""
+        self.__init__(self.params)
+
+    # ---- inputs -----------------------------------------------------------------------
+    def update_imu(self, imu: ImuSample) -> None:
+        p = self.params
+        if self.last_imu_usec >= 0 and imu.time_usec <= self.last_imu_usec:
+            self.reset()
+        dt = 0.004 if self.last_imu_usec < 0 else (imu.time_usec - self.last_imu_usec) * 1e-6
+        dt = min(dt, 0.05)
+        self.last_imu_usec = imu.time_usec
+        e = self.estimate
+        e.time_usec = imu.time_usec
+        e.specific_force = imu.accel.copy()
+        g = p["VEH_GRAVITY"]
+        declination = math.radians(p["EKF2_MAG_DECL"])
+        if p.get_int("EST_USE_TRUTH") == 1 and self.last_truth is not None:
+            self._apply_truth(self.last_truth)
+        else:
+            att = self.attitude
+            mag = imu.mag if imu.fields_updated & MAG_FIELDS else None
+            if self.last_gps_usec < 0 or (imu.time_usec - self.last_gps_usec) * 1e-6 > p["EST_GPS_TIMEOUT"]:
+                self.motion_accel[:] = 0.0  # GPS silent: no acceleration to compensate
+            if not att.initialised:
+                if not att.initialise(imu.accel, imu.mag, declination):
+                    return
+            rates = att.update(
+                dt,
+                imu.gyro,
+                imu.accel,
+                mag,
+                g,
+                p["ATT_W_ACC"],
+                p["ATT_W_MAG"],
+                p["ATT_W_GYRO_BIAS"],
+                declination,
+                self.motion_accel,
+            )
+            self.renormalise_counter += 1
+            if self.renormalise_counter >= 250:
+                att.renormalise()
+                self.renormalise_counter = 0
+            e.attitude = att.R
+            e.body_rates = rates
+            e.attitude_valid = att.converged
+        accel_ned = e.attitude @ imu.accel + np.array([0.0, 0.0, g])
+        e.acceleration = accel_ned
+        if p.get_int("EST_USE_TRUTH") == 1 and self.last_truth is not None:
+            return
+        pos = self.position
+        if pos.initialised:
+            pos.predict(dt, accel_ned, p["EKF2_ACC_NOISE"], p["EKF2_ACC_B_NOISE"])
+            if (
+                imu.fields_updated & BARO_FIELDS == BARO_FIELDS
+                and math.isfinite(imu.pressure_hpa)
+                and imu.pressure_hpa > 0.0
+            ):
+                baro_alt = geo.pressure_altitude(imu.pressure_hpa)
+                if math.isnan(self.baro_offset):
+                    self.baro_offset = baro_alt + pos.x[2, 0]
+                z = -(baro_alt - self.baro_offset)
+                pos.correct(0, np.array([z]), np.array([p["EKF2_BARO_NOISE"] ** 2]), slice(2, 3))
+            self._publish_position()
+
+    def update_gps(self, gps: GpsSample) -> None:
+        p = self.params
+        if (
+            gps.fix_type < 3
+            or not geo.valid_coordinates(gps.latitude_deg, gps.longitude_deg)
+            or not math.isfinite(gps.altitude_m)
+        ):
+            self._track_motion(gps.time_usec, None)  # no fix: stop compensating a stale acceleration
+            return
+        e = self.estimate
+        if not e.origin_valid:
+            if not (gps.eph_m <= MAX_GPS_EPH_FOR_ORIGIN) or not e.attitude_valid:
+                return
+            e.origin_lat_deg, e.origin_lon_deg, e.origin_alt_m = (
+                gps.latitude_deg,
+                gps.longitude_deg,
+                gps.altitude_m,
+            )
+            e.origin_valid = True
+        self.last_gps_usec = gps.time_usec
+        if p.get_int("EST_USE_TRUTH") == 1:
+            return
+        ned = np.array(
+            geo.to_local(
+                gps.latitude_deg,
+                gps.longitude_deg,
+                gps.altitude_m,
+                e.origin_lat_deg,
+                e.origin_lon_deg,
+                e.origin_alt_m,
+            )
+        )
+        velocity = gps.velocity_ned if np.all(np.isfinite(gps.velocity_ned)) else None
+        self._track_motion(gps.time_usec, velocity)
+        pos = self.position
+        if not pos.initialised:
+            pos.reset(ned, velocity if velocity is not None else np.zeros(3))
+            return
+        eph = max(gps.eph_m if math.isfinite(gps.eph_m) else 1.0, p["EKF2_GPS_P_NOISE"])
+        epv = max(gps.epv_m if math.isfinite(gps.epv_m) else 1.5, p["EKF2_GPS_P_NOISE"])
+        pos.correct(0, ned, np.array([eph**2, eph**2, epv**2]))
+        if velocity is not None:
+            pos.correct(1, velocity, np.full(3, p["EKF2_GPS_V_NOISE"] ** 2))
+        self._publish_position()
+
+    def _track_motion(self, time_usec: int, velocity: np.ndarray | None) -> None:
+        """Differentiate GPS velocity for the attitude filter's acceleration compensation."""
+        if velocity is None:
+            self._gps_velocity = None
+            self.motion_accel[:] = 0.0
+            return
+        if self._gps_velocity is not None:
+            previous_usec, previous = self._gps_velocity
+            dt = (time_usec - previous_usec) * 1e-6
+            if 0.0 < dt < 0.5:
+                alpha = 1.0 - math.exp(-dt / MOTION_ACCEL_TAU)
+                self.motion_accel += alpha * ((velocity - previous) / dt - self.motion_accel)
+        self._gps_velocity = (time_usec, velocity.copy())
+
+    def update_truth(self, truth: TruthSample) -> None:
+        self.last_truth = truth
+        e = self.estimate
+        if (
+            self.params.get_int("EST_USE_TRUTH") == 1
+            and not e.origin_valid
+            and geo.valid_coordinates(truth.latitude_deg, truth.longitude_deg)
+        ):
+            e.origin_lat_deg, e.origin_lon_deg, e.origin_alt_m = (
+                truth.latitude_deg,
+                truth.longitude_deg,
+                truth.altitude_m,
+            )
+            e.origin_valid = True
+
+    # ---- outputs ----------------------------------------------------------------------
+    def _publish_position(self) -> None:
+        e = self.estimate
+        pos = self.position
+        e.position = pos.x[:, 0].copy()
+        e.velocity = pos.x[:, 1].copy()
+        fresh = (
+            self.last_gps_usec >= 0
+            and (e.time_usec - self.last_gps_usec) * 1e-6 <= self.params["EST_GPS_TIMEOUT"]
+        )
+        variance_ok = pos.P[0, 0, 0] + pos.P[1, 0, 0] < POSITION_VARIANCE_OK
+        finite = bool(np.all(np.isfinite(pos.x)))
+        e.position_valid = pos.initialised and fresh and variance_ok and finite and e.attitude_valid
+
+    def _apply_truth(self, truth: TruthSample) -> None:
+        e = self.estimate
+        e.attitude = rotation.from_quaternion(truth.quaternion)
+        e.body_rates = truth.body_rates.copy()
+        e.attitude_valid = True
+        if e.origin_valid:
+            e.position = np.array(
+                geo.to_local(
+                    truth.latitude_deg,
+                    truth.longitude_deg,
+                    truth.altitude_m,
+                    e.origin_lat_deg,
+                    e.origin_lon_deg,
+                    e.origin_alt_m,
+                )
+            )
+            e.velocity = truth.velocity_ned.copy()
+            e.position_valid = True
+
+    def health(self) -> dict[str, bool]:
+        """Which parts of the estimate can be trusted now (for arming checks and SYS_STATUS)."""
+        e = self.estimate
+        gps_fresh = (
+            self.last_gps_usec >= 0
+            and (e.time_usec - self.last_gps_usec) * 1e-6 <= self.params["EST_GPS_TIMEOUT"]
+        )
+        return {
+            "attitude": e.attitude_valid,
+            "position": e.position_valid,
+            "gps": gps_fresh,
+            "origin": e.origin_valid,
+        }

@@ -1,0 +1,230 @@
+"""`tethersim autopilot`: the autopilot process. Wires the HAL, the flight stack and the GCS links.
+
+One thread, one event loop: wait on the simulator socket and both UDP links; every HIL_SENSOR runs
+one flight-software step and is answered with exactly one HIL_ACTUATOR_CONTROLS (lockstep), then
+the telemetry due at that simulated instant goes out; GCS input is handled as it arrives.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import selectors
+import signal
+import sys
+import time
+from pathlib import Path
+
+from autopilot_bridge.flight_stack import FlightStack
+from autopilot_bridge.hil_link import HilLink
+from autopilot_bridge.mavlink_gcs import LinkState, MavlinkGcs
+from autopilot_bridge.params import ParamTable
+from autopilot_bridge.scheduler import RateDivider
+from autopilot_bridge.topics import GpsSample, ImuSample
+from autopilot_bridge.udp_link import UdpLink
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+log = logging.getLogger("autopilot")
+RECONNECT_S = 0.5
+
+
+def _address(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}") from None
+    if not 0 < number < 65536:
+        raise argparse.ArgumentTypeError(f"port out of range in {text!r}")
+    return host or "127.0.0.1", number
+
+
+def _port(text: str) -> int:
+    number = int(text)
+    if not 0 <= number < 65536:
+        raise argparse.ArgumentTypeError(f"port out of range: {text}")
+    return number
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="tethersim autopilot", description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--sim",
+        type=_address,
+        default=("127.0.0.1", 4560),
+        metavar="HOST:PORT",
+        help="physics server to connect to (PX4 simulator protocol, TCP; default 127.0.0.1:4560)",
+    )
+    ap.add_argument("--bind", default="127.0.0.1", help="local address of the UDP links (default loopback)")
+    ap.add_argument("--gcs-port", type=_port, default=18570, help="local UDP port of the GCS link (0: any)")
+    ap.add_argument(
+        "--gcs-remote",
+        type=_address,
+        default=("127.0.0.1", 14550),
+        metavar="HOST:PORT",
+        help="where the GCS link sends (QGroundControl listens on 14550)",
+    )
+    ap.add_argument("--api-port", type=_port, default=14580, help="local UDP port of the API link (0: any)")
+    ap.add_argument(
+        "--api-remote",
+        type=_address,
+        default=("127.0.0.1", 14540),
+        metavar="HOST:PORT",
+        help="where the API link sends (MAVSDK udpin://0.0.0.0:14540 listens there)",
+    )
+    ap.add_argument("--params", type=Path, help="TOML file with a [params] table of NAME = value")
+    ap.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set one parameter at start (repeatable; applied after --params)",
+    )
+    ap.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    return ap
+
+
+def load_params(path: Path | None, overrides: list[str]) -> ParamTable:
+    """The parameter table with the file's and the command line's values applied; errors name the culprit."""
+    table = ParamTable()
+    items: list[tuple[str, float]] = []
+    if path is not None:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+        section = data.get("params", {})
+        if not isinstance(section, dict):
+            raise ValueError(f"{path}: [params] must be a table")
+        items += [(str(k), v) for k, v in section.items()]
+    for text in overrides:
+        name, sep, value = text.partition("=")
+        if not sep:
+            raise ValueError(f"--param expects NAME=VALUE, got {text!r}")
+        items.append((name.strip(), value.strip()))
+    for name, value in items:
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"parameter {name}: {value!r} is not a number") from None
+        reason = table.set(name, number)
+        if reason:
+            raise ValueError(reason)
+    return table
+
+
+class Autopilot:
+    """The process: owns the sockets and runs the loop until stopped."""
+
+    def __init__(self, args: argparse.Namespace, params: ParamTable) -> None:
+        self.stack = FlightStack(params)
+        self.hil = HilLink(*args.sim)
+        self.gcs_link = UdpLink("gcs", (args.bind, args.gcs_port), args.gcs_remote)
+        self.api_link = UdpLink("api", (args.bind, args.api_port), args.api_remote)
+        self.gcs = MavlinkGcs(self.stack, self.gcs_link, self.api_link)
+        self.selector = selectors.DefaultSelector()
+        for ls in self.gcs.links:
+            self.selector.register(ls.link.sock, selectors.EVENT_READ, ls)
+        self.hil_registered = False
+        self.hil_fd = -1
+        self.hil_heartbeat = RateDivider(1.0)
+        self.running = True
+        self.next_connect = 0.0
+        self.busy = 0.0
+        self.window_start = time.monotonic()
+
+    def stop(self, *_: object) -> None:
+        self.running = False
+
+    def _connect(self, now: float) -> None:
+        if self.hil.connected or now < self.next_connect:
+            return
+        if self.hil.connect():
+            self.selector.register(self.hil.fileno(), selectors.EVENT_READ, "hil")
+            self.hil_registered = True
+        else:
+            self.next_connect = now + RECONNECT_S
+
+    def _drop_hil(self) -> None:
+        if self.hil_registered:
+            try:
+                self.selector.unregister(self.hil_fd)
+            except (KeyError, ValueError):
+                pass
+            self.hil_registered = False
+        if self.stack.commander.armed:
+            self.stack.commander.disarm(force=True, reason="simulator link lost")
+
+    def _on_hil(self) -> None:
+        for sample in self.hil.read():
+            if isinstance(sample, ImuSample):
+                motors = self.stack.on_imu(sample)
+                self.hil.write_motors(sample.time_usec, motors, self.stack.commander.armed)
+                if self.hil_heartbeat.due(sample.time_usec):
+                    self.hil.write_heartbeat()
+                self.gcs.tick(sample.time_usec)
+            elif isinstance(sample, GpsSample):
+                self.stack.on_gps(sample)
+            else:
+                self.stack.on_truth(sample)
+
+    def run(self) -> int:
+        log.info(
+            "GCS link on UDP %d -> %s:%d, API link on UDP %d -> %s:%d, simulator %s:%d",
+            self.gcs_link.local_port,
+            *self.gcs_link.remote,
+            self.api_link.local_port,
+            *self.api_link.remote,
+            *self.hil.address,
+        )
+        while self.running:
+            now = time.monotonic()
+            self._connect(now)
+            events = self.selector.select(timeout=0.05)
+            start = time.monotonic()
+            for key, _ in events:
+                if key.data == "hil":
+                    self.hil_fd = key.fd
+                    self._on_hil()
+                    if not self.hil.connected:
+                        self._drop_hil()
+                elif isinstance(key.data, LinkState):
+                    self.gcs.receive(key.data)
+            self.gcs.poll()
+            self._account(start)
+        self.hil.close()
+        for ls in self.gcs.links:
+            ls.link.close()
+        log.info("autopilot stopped")
+        return 0
+
+    def _account(self, start: float) -> None:
+        end = time.monotonic()
+        self.busy += end - start
+        if end - self.window_start >= 1.0:
+            self.gcs.load_permille = min(1000, round(1000 * self.busy / (end - self.window_start)))
+            self.busy, self.window_start = 0.0, end
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        params = load_params(args.params, args.param)
+    except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
+        print(f"tethersim autopilot: {exc}", file=sys.stderr)
+        return 2
+    try:
+        autopilot = Autopilot(args, params)
+    except OSError as exc:
+        print(f"tethersim autopilot: cannot open the ground-station links: {exc}", file=sys.stderr)
+        return 1
+    signal.signal(signal.SIGINT, autopilot.stop)
+    signal.signal(signal.SIGTERM, autopilot.stop)
+    return autopilot.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

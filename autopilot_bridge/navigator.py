@@ -1,0 +1,301 @@
+"""The navigator: turns the current flight mode into a position-controller setpoint (50 Hz).
+
+Each mode keeps its own small state: the hold point of LOITER and POSCTL, the target of TAKEOFF,
+the phase of RTL (climb, return, land), the item and phase of MISSION, the last OFFBOARD setpoint.
+Heading is held constant in auto modes (a tethered vehicle gains nothing from turning toward the
+next waypoint). What the navigator cannot decide itself (a takeoff is complete, a mission item was
+reached, a mission asks for RTL) it reports as events for the commander.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autopilot_bridge import geo
+from autopilot_bridge.mission import (
+    CMD_DO_CHANGE_SPEED,
+    CMD_LAND,
+    CMD_LOITER_UNLIM,
+    CMD_RTL,
+    CMD_TAKEOFF,
+    GLOBAL_FRAMES,
+    MissionItem,
+    MissionStore,
+)
+from autopilot_bridge.params import ParamTable
+from autopilot_bridge.rotation import to_euler, wrap_pi
+from autopilot_bridge.topics import NavState, Setpoint, VehicleEstimate
+
+POSITION_RATE_HZ = 50.0  # the navigator and the position controller run together at this rate
+
+
+@dataclass
+class OffboardSetpoint:
+    """The latest SET_POSITION_TARGET_*: NaN in an axis means that axis was not given."""
+
+    position: np.ndarray = field(default_factory=lambda: np.full(3, math.nan))  # m NED
+    velocity: np.ndarray = field(default_factory=lambda: np.full(3, math.nan))  # m/s NED
+    yaw: float = math.nan  # rad
+    yaw_rate: float = math.nan  # rad/s
+    received_wall: float = -math.inf  # time.monotonic() of its arrival
+
+
+@dataclass
+class Home:
+    """Where the vehicle armed: NED (from the local origin) and its geodetic position."""
+
+    position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    latitude_deg: float = math.nan
+    longitude_deg: float = math.nan
+    altitude_m: float = math.nan
+    valid: bool = False
+
+
+class Navigator:
+    def __init__(self, params: ParamTable, mission: MissionStore) -> None:
+        self.params = params
+        self.mission = mission
+        self.events: list[tuple] = []
+        self.hold_target = np.zeros(3)
+        self.hold_yaw = 0.0
+        self.takeoff_target = np.zeros(3)
+        self.land_xy: np.ndarray | None = None
+        self.rtl_phase = "climb"
+        self.rtl_z = 0.0
+        self.mission_phase = "start"
+        self.mission_version = -1
+        self.mission_target = np.zeros(3)
+        self.hold_until = math.inf
+        self.speed_override = math.nan  # m/s from DO_CHANGE_SPEED
+        self.offboard = OffboardSetpoint()
+        self.hold_speed = math.nan  # m/s for a reposition, NaN: cruise
+
+    # ---- mode entry ---------------------------------------------------------------------
+    def enter(self, mode: NavState, est: VehicleEstimate, home: Home) -> None:
+        """Initialise the state of `mode` from where the vehicle is now."""
+        yaw = to_euler(est.attitude)[2]
+        here = est.position.copy()
+        self.hold_speed = math.nan
+        if mode in (NavState.AUTO_LOITER, NavState.POSCTL):
+            self.hold_target, self.hold_yaw = here, yaw
+        elif mode == NavState.AUTO_LAND:
+            self.land_xy, self.hold_yaw = here[:2].copy(), yaw
+        elif mode == NavState.AUTO_RTL:
+            alt_now = home.position[2] - here[2]
+            alt = max(alt_now, min(self.params["RTL_RETURN_ALT"], self.max_altitude()))
+            self.rtl_z = home.position[2] - alt
+            self.rtl_phase = "climb"
+            self.hold_yaw = yaw
+            self.land_xy = home.position[:2].copy()
+        elif mode == NavState.AUTO_MISSION:
+            self.mission_phase = "start"
+            self.mission_version = self.mission.version
+            self.hold_yaw = yaw
+            self.hold_target = here
+        elif mode == NavState.AUTO_TAKEOFF:
+            self.hold_yaw = yaw
+
+    def set_takeoff(self, target_ned: np.ndarray) -> None:
+        self.takeoff_target = np.array(target_ned, dtype=float)
+
+    def set_hold(self, target_ned: np.ndarray, yaw: float | None, speed: float) -> None:
+        """A reposition: hold at a new point, flown to at `speed` (NaN: cruise)."""
+        self.hold_target = np.array(target_ned, dtype=float)
+        if yaw is not None:
+            self.hold_yaw = yaw
+        self.hold_speed = speed
+
+    def max_altitude(self) -> float:
+        return self.params.tether_reach()
+
+    # ---- per-step -----------------------------------------------------------------------
+    def update(
+        self, mode: NavState, est: VehicleEstimate, home: Home, now_s: float, landed: bool
+    ) -> Setpoint:
+        p = self.params
+        cruise = self.speed_override if math.isfinite(self.speed_override) else p["MPC_XY_CRUISE"]
+        sp = Setpoint(
+            yaw=self.hold_yaw,
+            max_horizontal_speed=min(cruise, p["MPC_XY_VEL_MAX"]),
+            max_up_speed=p["MPC_Z_VEL_MAX_UP"],
+            max_down_speed=p["MPC_Z_VEL_MAX_DN"],
+        )
+        if mode in (NavState.AUTO_LOITER, NavState.POSCTL):
+            sp.idle = landed
+            sp.position = self.hold_target.copy()
+            if math.isfinite(self.hold_speed):
+                sp.max_horizontal_speed = min(self.hold_speed, p["MPC_XY_VEL_MAX"])
+        elif mode == NavState.AUTO_TAKEOFF:
+            self._takeoff(sp, est)
+        elif mode == NavState.AUTO_LAND:
+            self._land(sp, est, landed)
+        elif mode == NavState.AUTO_RTL:
+            self._rtl(sp, est, landed)
+        elif mode == NavState.AUTO_MISSION:
+            self._mission(sp, est, home, now_s, landed)
+        elif mode == NavState.OFFBOARD:
+            self._offboard(sp, est, home, landed)
+        return sp
+
+    def _takeoff(self, sp: Setpoint, est: VehicleEstimate) -> None:
+        sp.position = self.takeoff_target.copy()
+        sp.max_up_speed = self.params["MPC_TKO_SPEED"]
+        if abs(est.position[2] - self.takeoff_target[2]) < self.params["NAV_MC_ALT_RAD"]:
+            self.events.append(("takeoff_done",))
+
+    def _land(self, sp: Setpoint, est: VehicleEstimate, landed: bool) -> None:
+        """Descend at MPC_LAND_SPEED over the landing point; without a position estimate, level."""
+        sp.idle = landed
+        sp.position = np.array([math.nan, math.nan, math.nan])
+        if self.land_xy is not None and est.position_valid:
+            sp.position[:2] = self.land_xy
+        sp.velocity = np.array([0.0, 0.0, self.params["MPC_LAND_SPEED"]])
+        sp.max_down_speed = self.params["MPC_LAND_SPEED"]
+        sp.level = not est.position_valid  # PX4's "descend": no horizontal control on a drifting estimate
+
+    def _rtl(self, sp: Setpoint, est: VehicleEstimate, landed: bool) -> None:
+        p = self.params
+        if self.rtl_phase == "climb":
+            sp.position = np.array([est.position[0], est.position[1], self.rtl_z])
+            if est.position[2] - self.rtl_z < p["NAV_MC_ALT_RAD"]:
+                self.rtl_phase = "return"
+                self.hold_target = est.position.copy()
+        if self.rtl_phase == "return":
+            assert self.land_xy is not None
+            sp.position = np.array([self.land_xy[0], self.land_xy[1], self.rtl_z])
+            if math.dist(est.position[:2], self.land_xy) < p["NAV_ACC_RAD"]:
+                self.rtl_phase = "land"
+        if self.rtl_phase == "land":
+            self._land(sp, est, landed)
+
+    def item_target(self, item: MissionItem, est: VehicleEstimate, home: Home) -> np.ndarray:
+        """NED target of a mission item; items without a place keep the current horizontal position."""
+        target = est.position.copy()
+        if item.command == CMD_LAND:
+            target[2] = math.nan
+        elif math.isfinite(item.z):
+            alt_amsl = item.z if item.frame in GLOBAL_FRAMES else home.altitude_m + item.z
+            target[2] = est.origin_alt_m - alt_amsl
+        if item.has_position:
+            n, e, _ = geo.to_local(
+                item.latitude_deg, item.longitude_deg, 0.0, est.origin_lat_deg, est.origin_lon_deg, 0.0
+            )
+            target[0], target[1] = n, e
+        return target
+
+    def _advance(self) -> None:
+        store = self.mission
+        if store.current + 1 < len(store.items):
+            store.current += 1
+            store.version += 1
+            self.mission_version = store.version
+            self.events.append(("current", store.current))
+            self.mission_phase = "goto"
+        else:
+            self.mission_phase = "done"
+            self.events.append(("mission_done",))
+
+    def _mission(self, sp: Setpoint, est: VehicleEstimate, home: Home, now_s: float, landed: bool) -> None:
+        p = self.params
+        store = self.mission
+        if self.mission_version != store.version:  # uploaded or current changed while flying
+            self.mission_version = store.version
+            self.mission_phase = "goto"
+        if not store.items:
+            sp.idle = landed
+            sp.position = self.hold_target.copy()
+            return
+        if self.mission_phase == "start":
+            self.mission_phase = "goto"
+            self.events.append(("current", store.current))
+            first = store.items[store.current]
+            if landed and first.command != CMD_TAKEOFF:
+                alt = p["MIS_TAKEOFF_ALT"]
+                if first.command not in (CMD_LAND, CMD_RTL, CMD_DO_CHANGE_SPEED) and math.isfinite(first.z):
+                    alt = first.z if first.frame not in GLOBAL_FRAMES else first.z - home.altitude_m
+                self.mission_target = np.array(
+                    [est.position[0], est.position[1], home.position[2] - min(alt, self.max_altitude())]
+                )
+                self.mission_phase = "takeoff"
+        if self.mission_phase == "takeoff":
+            sp.position = self.mission_target.copy()
+            sp.max_up_speed = p["MPC_TKO_SPEED"]
+            if abs(est.position[2] - self.mission_target[2]) < p["NAV_MC_ALT_RAD"]:
+                self.mission_phase = "goto"
+            return
+        if self.mission_phase == "done":
+            sp.idle = landed
+            sp.position = self.hold_target.copy()
+            return
+        item = store.items[store.current]
+        if item.command == CMD_DO_CHANGE_SPEED:
+            if item.param2 > 0.0:
+                self.speed_override = item.param2
+            self.events.append(("reached", item.seq))
+            self._advance()
+            sp.position = self.hold_target.copy()
+            return
+        if item.command == CMD_RTL:
+            self.events.append(("reached", item.seq))
+            self.events.append(("mode", NavState.AUTO_RTL))
+            sp.position = self.hold_target.copy()
+            return
+        if self.mission_phase == "goto":
+            self.mission_target = self.item_target(item, est, home)
+            self.mission_phase = "fly"
+        target = self.mission_target
+        if item.command == CMD_LAND:
+            if self.mission_phase == "fly":
+                sp.position = np.array([target[0], target[1], self.hold_target[2]])
+                if math.dist(est.position[:2], target[:2]) < p["NAV_ACC_RAD"]:
+                    self.mission_phase = "descend"
+                    self.land_xy = target[:2].copy()
+                    self.events.append(("reached", item.seq))
+                return
+            self._land(sp, est, landed)
+            return
+        sp.position = target.copy()
+        if item.command == CMD_TAKEOFF:
+            sp.max_up_speed = p["MPC_TKO_SPEED"]
+        if self.mission_phase == "fly":
+            radius = item.param2 if item.param2 > 0.0 and item.command != CMD_TAKEOFF else p["NAV_ACC_RAD"]
+            reached_xy = math.dist(est.position[:2], target[:2]) < radius
+            reached_z = abs(est.position[2] - target[2]) < p["NAV_MC_ALT_RAD"]
+            if reached_xy and reached_z:
+                self.events.append(("reached", item.seq))
+                self.hold_target = target.copy()
+                if item.command == CMD_LOITER_UNLIM:
+                    self.mission_phase = "loiter"
+                    return
+                hold = 0.0 if item.command == CMD_TAKEOFF else item.param1  # p1: hold or loiter time
+                self.hold_until = now_s + (hold if math.isfinite(hold) and hold > 0.0 else 0.0)
+                self.mission_phase = "hold"
+        if self.mission_phase == "hold" and now_s >= self.hold_until:
+            self._advance()
+
+    def _offboard(self, sp: Setpoint, est: VehicleEstimate, home: Home, landed: bool) -> None:
+        o = self.offboard
+        sp.max_horizontal_speed = self.params["MPC_XY_VEL_MAX"]
+        pos = o.position.copy()
+        vel = np.where(np.isnan(o.velocity), 0.0, o.velocity)
+        # An axis with neither position nor velocity holds where the vehicle is.
+        for axis in range(3):
+            if math.isnan(pos[axis]) and math.isnan(o.velocity[axis]):
+                pos[axis] = self.hold_target[axis]
+        sp.position, sp.velocity = pos, vel
+        if math.isfinite(o.yaw):
+            self.hold_yaw = o.yaw
+        elif math.isfinite(o.yaw_rate):  # turn the heading target at the commanded rate
+            self.hold_yaw = wrap_pi(self.hold_yaw + o.yaw_rate / POSITION_RATE_HZ)
+        sp.yaw = self.hold_yaw
+        wants_climb = (
+            math.isfinite(pos[2]) and home.position[2] - pos[2] > self.params["LNDMC_ALT_GND"]
+        ) or (math.isfinite(o.velocity[2]) and o.velocity[2] < -0.1)
+        sp.idle = landed and not wants_climb
+
+    def note_offboard_entry(self, est: VehicleEstimate) -> None:
+        """Axes the offboard stream leaves unset hold the position where offboard began."""
+        self.hold_target = est.position.copy()

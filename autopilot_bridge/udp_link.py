@@ -1,0 +1,108 @@
+"""One ground-station UDP link, as PX4 SITL has them: bind a local port, send to a configured remote.
+
+Like PX4, the link also answers whoever talks to it: every address that sends a valid MAVLink
+packet becomes a peer and receives the telemetry too, until it has been silent for PEER_TIMEOUT_S.
+Garbage never stops the link: the parser is in robust mode, and each call reads a bounded number of
+datagrams so that a flood cannot starve the control loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+
+from pymavlink.dialects.v20 import common as mavlink
+
+log = logging.getLogger(__name__)
+
+PEER_TIMEOUT_S = 10.0
+MAX_DATAGRAMS_PER_READ = 64
+SOCKET_BUFFER = 1 << 20
+
+
+class UdpLink:
+    def __init__(
+        self,
+        name: str,
+        bind: tuple[str, int],
+        remote: tuple[str, int],
+        system_id: int = 1,
+        component_id: int = 1,
+    ) -> None:
+        self.name = name
+        self.remote = remote
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCKET_BUFFER)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER)
+        self.sock.bind(bind)
+        self.sock.setblocking(False)
+        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        self._parsers: dict[tuple[str, int], mavlink.MAVLink] = {}
+        self.peers: dict[tuple[str, int], float] = {}  # address -> wall time last heard
+        self.bad_packets = 0
+        self.sent = 0
+
+    @property
+    def local_port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def receive(self) -> list[tuple[object, tuple[str, int]]]:
+        """Decoded messages with their sender, from the datagrams waiting now."""
+        out: list[tuple[object, tuple[str, int]]] = []
+        now = time.monotonic()
+        for _ in range(MAX_DATAGRAMS_PER_READ):
+            try:
+                data, address = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # e.g. ICMP port unreachable reported on a later call
+                log.debug("%s link: %s", self.name, exc)
+                continue
+            parser = self._parsers.get(address)
+            if parser is None:
+                if len(self._parsers) > 64:
+                    self._parsers.clear()
+                parser = mavlink.MAVLink(None)
+                parser.robust_parsing = True
+                self._parsers[address] = parser
+            try:
+                messages = parser.parse_buffer(data) or []
+            except Exception:  # a broken packet must never take the link down: start a fresh parser
+                self.bad_packets += 1
+                del self._parsers[address]
+                continue
+            for m in messages:
+                if m.get_type() == "BAD_DATA":
+                    self.bad_packets += 1
+                    continue
+                self.peers[address] = now
+                out.append((m, address))
+        return out
+
+    def destinations(self) -> list[tuple[str, int]]:
+        now = time.monotonic()
+        for address in [a for a, seen in self.peers.items() if now - seen > PEER_TIMEOUT_S]:
+            del self.peers[address]
+        dests = list(self.peers)
+        if self.remote not in self.peers:
+            dests.append(self.remote)
+        return dests
+
+    def send(self, msg: object, to: tuple[str, int] | None = None) -> None:
+        """Send one message to one address, or to the remote and every live peer."""
+        buf = msg.pack(self.mav)  # type: ignore[attr-defined]
+        self.mav.seq = (self.mav.seq + 1) % 256
+        for address in [to] if to is not None else self.destinations():
+            try:
+                self.sock.sendto(buf, address)
+                self.sent += 1
+            except OSError:  # nobody listening, or the buffer is full: UDP may drop
+                pass
+
+    def close(self) -> None:
+        self.sock.close()

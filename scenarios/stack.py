@@ -1,0 +1,209 @@
+"""The sitl stack of one scenario run: the physics server and the autopilot as child processes.
+
+Everything `tethersim up` starts, configured from the scenario and on free loopback ports, so
+runs (and the test suite) never collide on 4560/14550/7447. The autopilot does not connect to the
+server directly but to the runner's lockstep gate (scenarios/hil_gate.py), which passes every byte
+on. Configuration files and logs go to OUT/sitl/. `stop()` ends both, politely then firmly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tomli_w
+
+from autopilot_bridge.params import ParamTable
+from sitl import config as sim_config
+
+log = logging.getLogger("scenarios.stack")
+TETHERSIM = [sys.executable, "-m", "scenarios.cli"]
+STOP_TIMEOUT_S = 5.0
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port nobody listens on now (bind to 0 and ask); the child binds it a moment later."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Ports:
+    sim: int = field(default_factory=free_port)  # TCP, the physics server listens
+    gate: int = field(default_factory=free_port)  # TCP, the runner's gate listens, the autopilot connects
+    zenoh: int = field(default_factory=free_port)  # TCP, the physics server's Zenoh listener
+    gcs: int = field(default_factory=lambda: free_port(socket.SOCK_DGRAM))  # UDP, the runner's GCS socket
+    autopilot_gcs: int = field(default_factory=lambda: free_port(socket.SOCK_DGRAM))  # UDP, autopilot side
+    api_remote: int = field(default_factory=lambda: free_port(socket.SOCK_DGRAM))  # UDP, nobody listens
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.zenoh}"
+
+
+def server_config(
+    config: sim_config.SimConfig, ports: Ports, run_dir: Path, speed: float | None, sample_hz: float = 0.0
+) -> sim_config.SimConfig:
+    """The scenario's physics configuration with the runner's link, Zenoh and logging settings.
+
+    Lockstep is forced on; truth is published for every scheduled sample (no wall-clock thinning),
+    because the time series and the timeline's decisions are built from it.
+    """
+    link = dataclasses.replace(
+        config.link,
+        host="127.0.0.1",
+        port=ports.sim,
+        lockstep="on",
+        speed=0.0 if speed is None else float(speed),
+        lockstep_timeout_s=30.0,
+    )
+    zenoh = dataclasses.replace(
+        config.zenoh,
+        enabled=True,
+        mode="peer",
+        listen=(ports.zenoh_endpoint,),
+        connect=(),
+        multicast_scouting=False,
+        config_file="",
+    )
+    truth_hz = sample_hz if sample_hz > 0 else max(config.rates.truth_hz, 100.0)
+    rates = dataclasses.replace(config.rates, truth_max_wall_hz=0.0, truth_hz=truth_hz)
+    logs = dataclasses.replace(config.log, run_dir=str(run_dir), divergence_log="")
+    return dataclasses.replace(config, link=link, zenoh=zenoh, rates=rates, log=logs)
+
+
+def params_toml(params: ParamTable) -> str:
+    """A [params] table of every value that differs from the autopilot's default."""
+    changed = {}
+    for i, spec in enumerate(params.specs):
+        value = params.value_at(i)
+        if value != spec.default:
+            changed[spec.name] = int(value) if spec.kind == "INT32" else float(value)
+    return tomli_w.dumps({"params": changed})
+
+
+class Stack:
+    """`start_server()`, `start_autopilot()`; `check_alive()` raises if a child died; `stop()` ends them."""
+
+    def __init__(
+        self,
+        config: sim_config.SimConfig,
+        params: ParamTable,
+        out_dir: Path,
+        speed: float | None,
+        sample_hz: float = 0.0,
+    ) -> None:
+        self.ports = Ports()
+        self.dir = out_dir / "sitl"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.config = server_config(config, self.ports, self.dir, speed, sample_hz)
+        self.sim_file = self.dir / "sim.toml"
+        self.params_file = self.dir / "params.toml"
+        self.sim_file.write_text(sim_config.to_toml(self.config), encoding="utf-8")
+        self.params_file.write_text(params_toml(params), encoding="utf-8")
+        self.processes: list[tuple[str, subprocess.Popen]] = []
+        self._logs: list = []
+
+    def _spawn(self, name: str, argv: list[str]) -> subprocess.Popen:
+        handle = open(self.dir / f"{name}.log", "ab")
+        self._logs.append(handle)
+        proc = subprocess.Popen(
+            argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+        )  # a Ctrl-C reaches the runner, which stops them
+        self.processes.append((name, proc))
+        log.info("started %s (pid %d): %s", name, proc.pid, " ".join(argv))
+        return proc
+
+    def start_server(self) -> None:
+        self._spawn(
+            "sim",
+            [
+                *TETHERSIM,
+                "sim",
+                "--config",
+                str(self.sim_file),
+                "--summary",
+                str(self.dir / "sim_summary.json"),
+                "--log-level",
+                "INFO",
+            ],
+        )
+
+    def wait_for_server(self, timeout: float = 60.0) -> None:
+        """Until the server accepts TCP connections (it opens Zenoh first, so Zenoh is up too)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.check_alive()
+            try:
+                with socket.create_connection(("127.0.0.1", self.ports.sim), timeout=0.5):
+                    pass
+            except OSError:
+                time.sleep(0.1)
+                continue
+            return
+        raise RuntimeError(
+            f"the physics server did not listen on TCP {self.ports.sim} within {timeout:g} s "
+            f"(see {self.dir / 'sim.log'})"
+        )
+
+    def start_autopilot(self) -> None:
+        p = self.ports
+        self._spawn(
+            "autopilot",
+            [
+                *TETHERSIM,
+                "autopilot",
+                "--sim",
+                f"127.0.0.1:{p.gate}",
+                "--gcs-port",
+                str(p.autopilot_gcs),
+                "--gcs-remote",
+                f"127.0.0.1:{p.gcs}",
+                "--api-port",
+                "0",
+                "--api-remote",
+                f"127.0.0.1:{p.api_remote}",
+                "--params",
+                str(self.params_file),
+                "--log-level",
+                "INFO",
+            ],
+        )
+
+    def check_alive(self) -> None:
+        for name, proc in self.processes:
+            code = proc.poll()
+            if code is not None:
+                raise RuntimeError(f"the {name} exited with code {code} (see {self.dir / (name + '.log')})")
+
+    def stop(self) -> dict[str, int | None]:
+        """SIGTERM to each child (autopilot first), SIGKILL after a grace period; their exit codes."""
+        for _, proc in reversed(self.processes):
+            if proc.poll() is None:
+                proc.terminate()
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        codes: dict[str, int | None] = {}
+        for name, proc in reversed(self.processes):
+            try:
+                codes[name] = proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop within %.0f s: killing it", name, STOP_TIMEOUT_S)
+                proc.kill()
+                codes[name] = proc.wait()
+        for handle in self._logs:
+            handle.close()
+        self._logs.clear()
+        return codes
+
+
+def wall_limit(sim_seconds: float) -> float:
+    """Wall seconds a sitl run may take before it is stopped as hung (lockstep is at least this fast)."""
+    return 120.0 + 20.0 * sim_seconds if math.isfinite(sim_seconds) else 3600.0

@@ -1,0 +1,140 @@
+"""Pacing: absolute deadlines against the wall clock, lateness statistics, and the lockstep gate.
+
+Frame k after a (re)start at wall time `base` is due at `base + k * period / speed`. Deadlines are
+absolute, never "now + period", so sleeping late once does not shift every later frame: simulated
+time minus wall time stays bounded by the worst lateness, over an hour as over a second. Only when the
+loop falls hopelessly behind (a suspended process, a debugger) does the pacer start a new base, and it
+counts that. Lockstep is a separate decision (the gate): a frame may follow only the autopilot's answer
+to the previous one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+_BIN_S = 10e-6  # lateness histogram resolution
+_BINS = 2000  # 0 .. 20 ms, plus one overflow bin
+
+
+@dataclass
+class PacingStats:
+    """Counters of one run: frames, late frames, worst lateness, restarts of the clock base."""
+
+    frames: int = 0
+    paced_frames: int = 0  # frames that had a wall-clock deadline
+    late_frames: int = 0
+    worst_lateness_s: float = 0.0
+    rebases: int = 0
+    worst_drift_s: float = 0.0  # largest |simulated - wall * speed| since the last rebase
+    histogram: np.ndarray = field(default_factory=lambda: np.zeros(_BINS + 1, dtype=np.int64))
+
+    def lateness_percentile(self, q: float) -> float:
+        """Lateness (s) below which a fraction q of paced frames were sent (bin resolution 10 us)."""
+        total = int(self.histogram.sum())
+        if total == 0:
+            return 0.0
+        rank = q * total
+        index = int(np.searchsorted(np.cumsum(self.histogram), rank, side="left"))
+        return min(index, _BINS) * _BIN_S + _BIN_S
+
+    def as_dict(self) -> dict:
+        return {
+            "frames": self.frames,
+            "paced_frames": self.paced_frames,
+            "late_frames": self.late_frames,
+            "worst_lateness_ms": self.worst_lateness_s * 1e3,
+            "lateness_p50_ms": self.lateness_percentile(0.5) * 1e3 if self.paced_frames else 0.0,
+            "lateness_p99_ms": self.lateness_percentile(0.99) * 1e3 if self.paced_frames else 0.0,
+            "lateness_p999_ms": self.lateness_percentile(0.999) * 1e3 if self.paced_frames else 0.0,
+            "worst_drift_ms": self.worst_drift_s * 1e3,
+            "rebases": self.rebases,
+        }
+
+
+class Pacer:
+    """Deadlines for frames of `period_s` simulated seconds at `speed` times real time (0: unpaced)."""
+
+    def __init__(
+        self, period_s: float, speed: float, late_threshold_s: float, rebase_after_s: float = 0.5
+    ) -> None:
+        self.period_s = period_s
+        self.speed = speed
+        self.late_threshold_s = late_threshold_s
+        self.rebase_after_s = rebase_after_s
+        self.stats = PacingStats()
+        self._base = 0.0
+        self._count = 0  # frames since the base
+
+    def restart(self, now: float) -> None:
+        """The next frame is due one period after `now` (after a pause, a connection, a mode change)."""
+        self._base = now
+        self._count = 0
+
+    def deadline(self) -> float | None:
+        """Wall time (s) at which the next frame is due; None when unpaced."""
+        if self.speed <= 0.0:
+            return None
+        return self._base + (self._count + 1) * self.period_s / self.speed
+
+    def record(self, now: float, count_lateness: bool = True) -> float:
+        """A frame was sent at `now`; returns its lateness (s, 0 when unpaced or early)."""
+        self.stats.frames += 1
+        due = self.deadline()
+        self._count += 1
+        if due is None:
+            return 0.0
+        lateness = max(0.0, now - due)
+        if count_lateness:
+            stats = self.stats
+            stats.paced_frames += 1
+            stats.histogram[min(int(lateness / _BIN_S), _BINS)] += 1
+            if lateness > self.late_threshold_s:
+                stats.late_frames += 1
+            if lateness > stats.worst_lateness_s:
+                stats.worst_lateness_s = lateness
+            drift = abs(self._count * self.period_s - (now - self._base) * self.speed)
+            if drift > stats.worst_drift_s:
+                stats.worst_drift_s = drift
+        if lateness > self.rebase_after_s:
+            self.stats.rebases += 1
+            self.restart(now)
+        return lateness
+
+    def sim_minus_wall_s(self, now: float) -> float:
+        """Simulated time minus (wall time x speed) since the base: bounded when pacing holds."""
+        if self.speed <= 0.0:
+            return 0.0
+        return self._count * self.period_s - (now - self._base) * self.speed
+
+
+class LockstepGate:
+    """In lockstep, a new frame waits for the autopilot's answer to the last frame sent.
+
+    An answer is an actuator message whose time_usec is at least the last frame's time (PX4 stamps
+    it with its lockstep clock, which the last HIL_SENSOR set) or 0 (an autopilot that does not stamp).
+    Older stamps answer frames already superseded (sent while freewheeling): they update the motor
+    commands but do not release a frame, so a backlog never makes the simulator run ahead.
+    """
+
+    def __init__(self) -> None:
+        self.answered = False
+        self.stale_answers = 0
+
+    def frame_sent(self) -> None:
+        self.answered = False
+
+    def on_actuator(self, time_usec: int, last_frame_usec: int) -> None:
+        if time_usec == 0 or time_usec >= last_frame_usec:
+            self.answered = True
+        else:
+            self.stale_answers += 1
+
+
+def real_time_factor(sim_elapsed_s: float, wall_elapsed_s: float) -> float:
+    """Simulated seconds per wall second (0 when no wall time has passed)."""
+    if wall_elapsed_s <= 0.0 or not math.isfinite(wall_elapsed_s):
+        return 0.0
+    return sim_elapsed_s / wall_elapsed_s

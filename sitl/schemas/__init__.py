@@ -1,0 +1,1 @@
+"""JSON Schemas of the physics server's Zenoh payloads (package data: `truth_state.json`)."""

@@ -1,0 +1,866 @@
+"""The physics server's frame loop: model + rotors + sensors + HIL link + pacing + faults + truth.
+
+One thread does everything that touches the simulation, in a fixed order per frame, which is what
+makes a lockstep run reproducible: apply queued commands, wait (for the deadline, and in lockstep for
+the autopilot's answer), step the physics `steps_per_frame` times with the motor commands held, sample
+the sensors, send the frame, publish truth. Zenoh callbacks run on Zenoh's threads and only enqueue.
+
+Phases: `waiting` (no autopilot yet, or paused in lockstep after it left: the world does not move),
+`freewheel` (connected, no actuator message yet: frames paced to the wall clock), `lockstep` (a frame
+only after the answer to the previous one), `realtime` (paced frames, the latest commands applied; it
+continues without an autopilot, the motors stop 0.2 s after the last message), `diverged` (stepping
+stopped for good, status still served).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import queue
+import signal
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sitl import config as config_module
+from sitl import faults, sensors, truth, world
+from sitl.config import SimConfig
+from sitl.geodesy import Geodetic, LocalFrame
+from sitl.hil_link import HilLink, PollResult
+from sitl.hil_protocol import (
+    ActuatorControls,
+    AutopilotHeartbeat,
+    HilEncoder,
+    MessageIntervalRequest,
+    UnsupportedCommand,
+)
+from sitl.pacing import LockstepGate, Pacer, real_time_factor
+from vehicle_model import Gust, SimulationDiverged, Wind
+from vehicle_model.state import State
+
+log = logging.getLogger("sitl.server")
+
+WAITING = "waiting"
+FREEWHEEL = "freewheel"
+LOCKSTEP = "lockstep"
+REALTIME = "realtime"
+DIVERGED = "diverged"
+
+MSG_ID_HIL_STATE_QUATERNION = 115
+MSG_ID_HIL_GPS = 113
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
+
+_IDLE_POLL_S = 0.05
+_IDLE_STATUS_PERIOD_S = 0.2  # truth while the world stands still: 5 Hz, so dashboards see why
+_STATUS_LOG_PERIOD_S = 10.0
+
+
+@dataclass
+class _RingEntry:
+    """One truth sample kept for the divergence log (with the model it belongs to)."""
+
+    model: object
+    snapshot: truth.Snapshot
+    tether: truth.TetherStatus
+
+
+class SimulationServer:
+    """Build with a configuration, then `run()`; `stop()` (or SIGINT/SIGTERM) ends the loop."""
+
+    def __init__(
+        self, config: SimConfig, divergence_log: Path | None = None, summary_path: Path | None = None
+    ) -> None:
+        self.config = config
+        self.model = world.build_model(config)
+        self.state: State = world.initial_state(self.model, config)
+        self.rotors = world.build_rotors(config)
+        self.motor_count = self.rotors.frame.count
+        self.wind: Wind = self.model.environment.wind
+        self.gravity = self.model.environment.gravity
+
+        rates = config.rates
+        self.steps = config.steps_per_frame
+        self.dt = 1.0 / rates.physics_hz
+        self.frame_us = config.frame_us
+        self.frame_s = self.frame_us * 1e-6
+        self.time_us = 0
+        self.gps_interval_us = round(1e6 / rates.gps_hz)
+        self.state_interval_us = round(1e6 / rates.state_hz)
+        self.heartbeat_interval_us = round(1e6 / rates.heartbeat_hz)
+        self.truth_interval_us = round(1e6 / rates.truth_hz)
+        self.next_gps_us = self.next_state_us = self.next_heartbeat_us = self.next_truth_us = 0
+        # Faster than real time, truth is thinned to the wall-clock limit (90 %: tolerate pacing jitter).
+        self._truth_min_wall_s = 0.9 / rates.truth_max_wall_hz if rates.truth_max_wall_hz > 0 else 0.0
+        self._last_truth_wall = -math.inf
+
+        home = config.home
+        self.local = LocalFrame(Geodetic(home.latitude_deg, home.longitude_deg, home.altitude_m))
+        generators = sensors.spawn_generators(config.seed)
+        noise_free = config.sensors.noise_free
+        self.imu = sensors.Imu(config.sensors.imu, generators["imu"], rates.sensor_hz, noise_free)
+        self.mag = sensors.Magnetometer(config.sensors.mag, generators["mag"], noise_free)
+        self.baro = sensors.Barometer(config.sensors.baro, generators["baro"], rates.sensor_hz, noise_free)
+        self.gps = sensors.Gps(
+            config.sensors.gps, generators["gps"], self.local, rates.gps_hz, rates.sensor_hz, noise_free
+        )
+        self.encoder = HilEncoder(config.link.system_id, config.link.component_id)
+
+        self.commands = np.zeros(self.motor_count)
+        self._stopped_motors = np.zeros(self.motor_count)
+        self.armed = False
+        self.last_actuator_us: int | None = None
+        self.actuator_timeout_us = round(config.link.actuator_timeout_s * 1e6)
+        self.actuator_messages = 0
+        self.last_frame_us = 0
+        self.last_frame_wall = 0.0
+        self.stalled = False
+        self.autopilot_heartbeats = 0
+        self._warned_no_lockstep_flag = False
+        self._compute_s = 1e-4  # running mean of the frame's compute time (s)
+        self._thrust = 0.0
+        self._moment = np.zeros(3)
+        self._applied = self._stopped_motors
+
+        self.phase = WAITING
+        self.detail = "waiting for an autopilot to connect"
+        self.pacer = Pacer(self.frame_s, config.link.speed, rates.late_threshold_ms * 1e-3)
+        self.gate = LockstepGate()
+
+        self.tether_status = truth.TetherStatus(
+            attached=self.model.links > 0, original_links=self.model.links
+        )
+        self.events: deque[dict] = deque(maxlen=10)
+        self.ring: deque[_RingEntry] = deque(maxlen=max(1, round(rates.truth_hz)))
+        self.commands_in: queue.SimpleQueue[faults.Command] = queue.SimpleQueue()
+        self.diverged_message = ""
+        self.divergence_log = divergence_log or (
+            Path(config.log.divergence_log)
+            if config.log.divergence_log
+            else Path(config.log.run_dir) / "divergence.jsonl"
+        )
+        self.summary_path = summary_path
+
+        self._stop = threading.Event()
+        self._rtf_mark = (0.0, 0)
+        self.real_time_factor = 0.0
+        self._started_wall = 0.0
+        self._first_frame_wall: float | None = None
+        self._first_frame_us = 0
+        self._last_status_log = 0.0
+        self._last_idle_publish = 0.0
+        self._running_json = "{}"
+
+        self.link: HilLink | None = None
+        self.zenoh_session = None
+        self.truth_channel = None
+        self.command_channel = None
+
+    # ================================================================== lifecycle
+    def open(self) -> None:
+        """Open the Zenoh session, then the HIL listener (errors propagate with the address in them).
+
+        The "listening for the autopilot" log line comes last: when it is out, everything is up.
+        """
+        if self.config.zenoh.enabled:
+            from sitl import zenoh_link  # imported here: a run without Zenoh never loads it
+
+            self.zenoh_session = zenoh_link.open_session(self.config.zenoh)
+            name = self.config.vehicle_name
+            self.truth_channel = zenoh_link.TruthChannel(self.zenoh_session, name, self._config_json)
+            self.command_channel = zenoh_link.CommandChannel(self.zenoh_session, name, self._on_command)
+            where = self.config.zenoh.config_file or ", ".join(self.config.zenoh.listen) or "(no listener)"
+            log.info(
+                "zenoh %s session up (%s); truth on %s",
+                self.config.zenoh.mode,
+                where,
+                zenoh_link.truth_key(name, "state"),
+            )
+        self._warm_up()
+        link_cfg = self.config.link
+        self.link = HilLink(link_cfg.host, link_cfg.port, self.motor_count, link_cfg.system_id)
+        log.info(
+            "listening for the autopilot on tcp %s:%d (PX4 simulator protocol, MAVLink 2)", *self.link.address
+        )
+
+    def _warm_up(self) -> None:
+        """Run every per-frame code path once, so first-call costs do not make the first frames late."""
+        s = self.state
+        zero = np.zeros(3)
+        warm = HilEncoder(self.config.link.system_id, self.config.link.component_id)
+        warm.hil_sensor(0, zero, zero, zero, 1000.0, 0.0, 15.0)
+        warm.hil_gps(0, 3, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 1.0, 1.0, 10)
+        warm.hil_state_quaternion(0, np.array([1.0, 0, 0, 0]), zero, 0.0, 0.0, 0.0, zero, 0.0, zero)
+        warm.heartbeat()
+        self.model.step(s, self.dt, 0.0, zero)
+        json.dumps(
+            truth.state_payload(
+                self.config.vehicle_name,
+                self.model,
+                self._snapshot(),
+                self.tether_status,
+                self._run_status(),
+                self._geodetic(s),
+            )
+        )
+
+    def close(self) -> None:
+        for channel in (self.command_channel, self.truth_channel):
+            if channel is not None:
+                channel.close()
+        if self.zenoh_session is not None:
+            try:
+                self.zenoh_session.close()
+            except Exception:  # pragma: no cover - closing twice
+                pass
+            self.zenoh_session = None
+        if self.link is not None:
+            self.link.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def install_signal_handlers(self) -> None:
+        def handler(signum: int, _frame: object) -> None:
+            log.info("signal %d: stopping", signum)
+            self.stop()
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+    def run(self, duration_s: float | None = None) -> int:
+        """Serve until stopped (or until `duration_s` of simulation time). 0, or 3 if it diverged."""
+        if self.link is None:
+            self.open()
+        self._raise_priority()
+        self._started_wall = time.perf_counter()
+        self._update_running_json()
+        end_us = None if duration_s is None else round(duration_s * 1e6)
+        try:
+            while not self._stop.is_set():
+                if end_us is not None and self.time_us >= end_us:
+                    break
+                self._apply_commands()
+                if self.phase in (WAITING, DIVERGED):
+                    self._idle()
+                    continue
+                if self._wait_for_frame():
+                    self._frame()
+                self._status_log()
+        finally:
+            self._final_report()
+            self.close()
+        return 3 if self.phase == DIVERGED else 0
+
+    def _raise_priority(self) -> None:
+        """Opt-in real-time scheduling of this (the frame loop's) thread; Zenoh's threads keep theirs."""
+        priority = self.config.rates.realtime_priority
+        if priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            log.info("frame loop runs with SCHED_FIFO priority %d", priority)
+        except (AttributeError, OSError) as exc:
+            log.warning(
+                "could not get real-time priority %d (%s); pacing may suffer under load", priority, exc
+            )
+
+    # ================================================================== waiting and pacing
+    def _idle(self) -> None:
+        """The world stands still: serve connections, commands and a slow status."""
+        self._handle(self.link.poll(_IDLE_POLL_S))
+        now = time.perf_counter()
+        if now - self._last_idle_publish >= _IDLE_STATUS_PERIOD_S:
+            self._last_idle_publish = now
+            self._publish_truth(self._snapshot())
+
+    def _wait_for_frame(self) -> bool:
+        """Block until the next frame may be produced; False if the phase changed meanwhile."""
+        phase = self.phase
+        deadline = self.pacer.deadline()
+        if deadline is not None:
+            deadline -= min(2e-3, max(3e-4, 3.0 * self._compute_s))  # compute ahead, send on time
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            need_answer = phase == LOCKSTEP and not self.gate.answered
+            if not need_answer and (deadline is None or now >= deadline):
+                return True
+            if need_answer:
+                silent = now - self.last_frame_wall
+                if silent > self.config.link.lockstep_timeout_s and not self.stalled:
+                    self._stall(silent)
+                timeout = _IDLE_POLL_S
+                if self.stalled and now - self._last_idle_publish >= _IDLE_STATUS_PERIOD_S:
+                    self._last_idle_publish = now
+                    self._publish_truth(self._snapshot())
+            else:
+                timeout = deadline - now
+            self._handle(self.link.poll(timeout))
+            if self.phase != phase:
+                return False
+            if not self.commands_in.empty():
+                self._apply_commands()
+                if self.phase != phase:
+                    return False
+        return False
+
+    def _stall(self, silent: float) -> None:
+        self.stalled = True
+        self.commands = np.zeros(self.motor_count)
+        self.detail = (
+            f"lockstep: no answer from the autopilot for {silent:.1f} s; motors stopped, "
+            "waiting for it to answer or reconnect"
+        )
+        log.error("%s (simulation time %.3f s)", self.detail, self.time_us * 1e-6)
+        self._event("autopilot silent in lockstep: motors stopped")
+
+    def _enter(self, phase: str, detail: str) -> None:
+        if phase != self.phase:
+            log.info("%s -> %s: %s", self.phase, phase, detail)
+        self.phase = phase
+        self.detail = detail
+        speed = self.config.link.speed
+        if phase == FREEWHEEL:
+            self.pacer.speed = speed if speed > 0 else 1.0  # never race ahead of a booting autopilot
+        elif phase == REALTIME:
+            self.pacer.speed = speed if speed > 0 else 1.0
+        elif phase == LOCKSTEP:
+            self.pacer.speed = speed
+        self.pacer.restart(time.perf_counter())
+
+    # ================================================================== link events
+    def _handle(self, result: PollResult) -> None:
+        link = self.link
+        for event in result.events:
+            if isinstance(event, ActuatorControls):
+                self._on_actuators(event)
+            elif isinstance(event, MessageIntervalRequest):
+                self._on_message_interval(event)
+            elif isinstance(event, UnsupportedCommand):
+                link.send(
+                    self.encoder.command_ack(
+                        event.command, MAV_RESULT_UNSUPPORTED, event.source_system, event.source_component
+                    )
+                )
+            elif isinstance(event, AutopilotHeartbeat):
+                self.autopilot_heartbeats += 1
+        if result.disconnected:
+            self._on_disconnect()
+        if result.connected:
+            self._on_connect()
+
+    def _on_connect(self) -> None:
+        self.stalled = False
+        self.gate = LockstepGate()
+        self._warned_no_lockstep_flag = False
+        if self.phase == DIVERGED:
+            return
+        self.next_heartbeat_us = self.time_us  # greet the new autopilot with the next frame
+        self._enter(
+            FREEWHEEL,
+            f"autopilot connected from {self.link.peer}; freewheeling until its first HIL_ACTUATOR_CONTROLS",
+        )
+        self._event("autopilot connected")
+
+    def _on_disconnect(self) -> None:
+        self._event("autopilot disconnected")
+        if self.phase in (DIVERGED, WAITING):
+            return
+        if self.phase == LOCKSTEP or self.config.link.lockstep == "on":
+            self.commands = np.zeros(self.motor_count)
+            self._enter(WAITING, "lockstep autopilot disconnected: paused until one connects")
+        else:
+            self._enter(
+                REALTIME,
+                "autopilot disconnected: stepping in real time, motors stop after "
+                f"{self.config.link.actuator_timeout_s:g} s",
+            )
+
+    def _on_actuators(self, event: ActuatorControls) -> None:
+        self.commands = event.commands
+        self.armed = event.armed
+        self.last_actuator_us = self.time_us
+        self.actuator_messages += 1
+        mode = self.config.link.lockstep
+        if self.phase == FREEWHEEL:
+            lockstep = mode == "on" or (mode == "auto" and event.lockstep)
+            if lockstep:
+                self._enter(LOCKSTEP, "lockstep: one frame per answer from the autopilot")
+                self.gate.on_actuator(event.time_usec, self.last_frame_us)
+            else:
+                self._enter(REALTIME, "real time: frames paced to the wall clock, latest commands applied")
+        elif self.phase == LOCKSTEP:
+            self.gate.on_actuator(event.time_usec, self.last_frame_us)
+            if self.stalled and self.gate.answered:
+                self.stalled = False
+                self.detail = "lockstep: the autopilot answers again"
+                log.warning("%s", self.detail)
+                self._event("autopilot answers again")
+        if mode == "on" and not event.lockstep and not self._warned_no_lockstep_flag:
+            self._warned_no_lockstep_flag = True
+            log.warning("lockstep forced on, but the autopilot does not set the lockstep flag")
+
+    def _on_message_interval(self, event: MessageIntervalRequest) -> None:
+        defaults = {
+            MSG_ID_HIL_STATE_QUATERNION: self.config.rates.state_hz,
+            MSG_ID_HIL_GPS: self.config.rates.gps_hz,
+        }
+        result = MAV_RESULT_UNSUPPORTED
+        if event.message_id in defaults:
+            interval = event.interval_us
+            if interval == 0:
+                interval = 1e6 / defaults[event.message_id]
+            if interval < 0:
+                interval_us = 2**62  # off
+                result = MAV_RESULT_ACCEPTED
+            elif math.isfinite(interval) and interval > 0:
+                interval_us = max(self.frame_us, round(interval))
+                result = MAV_RESULT_ACCEPTED
+            else:
+                result = MAV_RESULT_DENIED
+            if result == MAV_RESULT_ACCEPTED:
+                if event.message_id == MSG_ID_HIL_STATE_QUATERNION:
+                    self.state_interval_us = interval_us
+                    self.next_state_us = self.time_us
+                else:
+                    self.gps_interval_us = interval_us
+                    self.next_gps_us = self.time_us
+                log.info(
+                    "message %d interval set to %s us",
+                    event.message_id,
+                    "off" if interval < 0 else interval_us,
+                )
+        self.link.send(
+            self.encoder.command_ack(
+                MAV_CMD_SET_MESSAGE_INTERVAL, result, event.source_system, event.source_component
+            )
+        )
+
+    # ================================================================== one frame
+    def _frame(self) -> None:
+        """Compute the next frame, hold it until its deadline (when paced), send it, publish truth.
+
+        The frame is computed a little ahead of its deadline (`_lead_s`, a few times the measured compute
+        time), so what goes out on time is the send, not the physics; the autopilot's answer to the
+        previous frame normally arrives well before that and is applied.
+        """
+        started = time.perf_counter()
+        data = self._compute_frame()
+        if data is None:
+            return
+        done = time.perf_counter()
+        self._compute_s += 0.05 * ((done - started) - self._compute_s)
+        deadline = self.pacer.deadline()
+        while deadline is not None and not self._stop.is_set():
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0.0:
+                break
+            self._handle(self.link.poll(remaining))
+        self._send_frame(data)
+
+    def _compute_frame(self) -> bytes | None:
+        """Step the physics one sensor frame and encode what is due; None if the state diverged."""
+        if self.last_actuator_us is None or self.time_us - self.last_actuator_us > self.actuator_timeout_us:
+            u = self._stopped_motors  # no autopilot, or ESCs timed out
+        else:
+            u = self.commands
+        state = self.state
+        velocity_before = state.velocity.copy()
+        rotors, model, dt = self.rotors, self.model, self.dt
+        try:
+            for _ in range(self.steps):
+                rotors.step(u, dt)
+                thrust, moment = rotors.wrench()
+                state = model.step(state, dt, thrust, moment)
+        except SimulationDiverged as exc:
+            self._diverge(exc)
+            return None
+        self.state = state
+        self.time_us += self.frame_us
+        self._thrust, self._moment, self._applied = thrust, moment, u
+        t_us = self.time_us
+
+        # Accelerometer: the frame's mean acceleration, as an integrating (delta-velocity) IMU sees it.
+        attitude = state.attitude
+        acceleration = (state.velocity - velocity_before) / self.frame_s
+        acceleration[2] -= self.gravity
+        specific_force = attitude.T @ acceleration
+        speeds = rotors.speeds
+        imu = self.imu.sample(specific_force, state.body_rates, float(speeds @ speeds) / len(speeds))
+        mag = self.mag.sample(attitude)
+        baro = self.baro.sample(self.config.home.altitude_m - float(state.position[2]))
+        enc = self.encoder
+        parts = [
+            enc.hil_sensor(
+                t_us, imu.accel, imu.gyro, mag, baro.pressure_hpa, baro.altitude_m, baro.temperature_c
+            )
+        ]
+        gps = self.gps
+        if gps.delay_frames:
+            gps.record(state.position, state.velocity)
+        if t_us >= self.next_gps_us:
+            self.next_gps_us = _next_due(self.next_gps_us, self.gps_interval_us, t_us)
+            fix = gps.sample(t_us * 1e-6, state.position, state.velocity)
+            parts.append(
+                enc.hil_gps(
+                    t_us,
+                    fix.fix_type,
+                    fix.latitude_deg,
+                    fix.longitude_deg,
+                    fix.altitude_m,
+                    fix.velocity_ned,
+                    fix.eph_m,
+                    fix.epv_m,
+                    fix.satellites,
+                )
+            )
+        if t_us >= self.next_state_us:
+            self.next_state_us = _next_due(self.next_state_us, self.state_interval_us, t_us)
+            g = self.local.to_geodetic(
+                float(state.position[0]), float(state.position[1]), float(state.position[2])
+            )
+            air = state.velocity - model.wind_at(state.time)
+            parts.append(
+                enc.hil_state_quaternion(
+                    t_us,
+                    truth.quaternion_from_rotation(attitude),
+                    state.body_rates,
+                    g.latitude_deg,
+                    g.longitude_deg,
+                    g.altitude_m,
+                    state.velocity,
+                    float(np.linalg.norm(air)),
+                    specific_force,
+                )
+            )
+        if t_us >= self.next_heartbeat_us:
+            self.next_heartbeat_us = _next_due(self.next_heartbeat_us, self.heartbeat_interval_us, t_us)
+            parts.append(enc.heartbeat())
+        return b"".join(parts)
+
+    def _send_frame(self, data: bytes) -> None:
+        t_us = self.time_us
+        self.link.send(data)
+        now = time.perf_counter()
+        self.pacer.record(now, count_lateness=self.phase != LOCKSTEP)
+        self.gate.frame_sent()
+        self.last_frame_us = t_us
+        self.last_frame_wall = now
+        if self._first_frame_wall is None:
+            self._first_frame_wall, self._first_frame_us = now, t_us - self.frame_us
+            self._rtf_mark = (now, t_us)
+        if t_us >= self.next_truth_us:
+            self.next_truth_us = _next_due(self.next_truth_us, self.truth_interval_us, t_us)
+            snap = self._snapshot()
+            self.ring.append(_RingEntry(self.model, snap, _copy_tether(self.tether_status)))
+            # Thin out only when running faster than real time on purpose; a real-time loop that
+            # catches up after a hiccup publishes every sample.
+            fast = self.phase == LOCKSTEP or self.pacer.speed > 1.0
+            if not fast or now - self._last_truth_wall >= self._truth_min_wall_s:
+                self._last_truth_wall = now
+                self._publish_truth(snap)
+
+    # ================================================================== truth
+    def _snapshot(self) -> truth.Snapshot:
+        rotors = self.rotors
+        return truth.Snapshot(
+            self.time_us,
+            self.state.copy(),
+            float(self._thrust),
+            np.array(self._moment),
+            np.array(self._applied),
+            rotors.speeds.copy(),
+            rotors.thrusts(),
+            rotors.health,
+            self.model.wind_at(self.state.time).copy(),
+        )
+
+    def _run_status(self) -> truth.RunStatus:
+        now = time.perf_counter()
+        mark_wall, mark_us = self._rtf_mark
+        if now - mark_wall >= 1.0 and self._first_frame_wall is not None:
+            self.real_time_factor = real_time_factor((self.time_us - mark_us) * 1e-6, now - mark_wall)
+            self._rtf_mark = (now, self.time_us)
+        pacing = self.pacer.stats.as_dict()
+        pacing.update(
+            {
+                "speed": self.config.link.speed,
+                "lockstep": self.phase == LOCKSTEP,
+                "real_time_factor": self.real_time_factor,
+                "sim_minus_wall_ms": self.pacer.sim_minus_wall_s(now) * 1e3
+                if self.phase in (FREEWHEEL, REALTIME)
+                else 0.0,
+                "stale_answers": self.gate.stale_answers,
+            }
+        )
+        link = self.link
+        if link is None:
+            return truth.RunStatus(self.phase, self.detail, "none", pacing, {}, {}, [])
+        link_status = {
+            "connected": link.connected,
+            "connections": link.connections,
+            "armed": self.armed,
+            "actuator_messages": self.actuator_messages,
+            "autopilot_heartbeats": self.autopilot_heartbeats,
+            "dropped_frames": link.dropped_messages,
+            "refused_connections": link.refused_connections,
+            "issues": dict(link.decoder.issues),
+            "stalled": self.stalled,
+        }
+        gps_out = self.gps.in_outage(self.time_us * 1e-6)
+        fault_status = {
+            "motor_health": [float(h) for h in self.rotors.health],
+            "gps_outage": gps_out,
+            "tether": (
+                "broken"
+                if not self.tether_status.attached and self.tether_status.original_links
+                else "snagged"
+                if self.tether_status.snagged
+                else "attached"
+                if self.tether_status.attached
+                else "none"
+            ),
+        }
+        status = {
+            WAITING: "waiting",
+            FREEWHEEL: "running",
+            LOCKSTEP: "running",
+            REALTIME: "running",
+            DIVERGED: "diverged",
+        }[self.phase]
+        if self.phase == WAITING and self.time_us > 0:
+            status = "paused"
+        if self.stalled:
+            status = "paused"
+        mode = {WAITING: "none", DIVERGED: "none"}.get(self.phase, self.phase)
+        return truth.RunStatus(
+            status, self.detail, mode, pacing, link_status, fault_status, list(self.events)
+        )
+
+    def _geodetic(self, state: State) -> tuple[float, float, float]:
+        g = self.local.to_geodetic(
+            float(state.position[0]), float(state.position[1]), float(state.position[2])
+        )
+        return g.latitude_deg, g.longitude_deg, g.altitude_m
+
+    def _publish_truth(self, snap: truth.Snapshot) -> None:
+        if self.truth_channel is None:
+            return
+        payload = truth.state_payload(
+            self.config.vehicle_name,
+            self.model,
+            snap,
+            self.tether_status,
+            self._run_status(),
+            self._geodetic(snap.state),
+        )
+        try:
+            self.truth_channel.publish(json.dumps(payload, allow_nan=False))  # strict JSON, as promised
+        except ValueError as exc:  # pragma: no cover - a non-finite value; the state itself is checked
+            log.warning("truth sample not published (non-finite value): %s", exc)
+        except Exception as exc:  # pragma: no cover - a Zenoh hiccup must not stop the physics
+            log.warning("truth publish failed: %s", exc)
+
+    # ================================================================== divergence
+    def _diverge(self, exc: SimulationDiverged) -> None:
+        self.diverged_message = str(exc)
+        path = self._write_divergence_log()
+        self._enter(
+            DIVERGED, f"{exc}; stepping stopped" + (f"; last second of truth in {path}" if path else "")
+        )
+        log.error(
+            "simulation diverged: %s. Stepping stopped; the server keeps serving status.%s",
+            exc,
+            f" The last second of truth is in {path}" if path else "",
+        )
+        self._event(f"diverged: {exc}")
+        self._publish_truth(self._snapshot())
+
+    def _write_divergence_log(self) -> Path | None:
+        path = self.divergence_log
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            status = truth.RunStatus("diverged", self.diverged_message, "none")
+            with open(path, "w", encoding="utf-8") as handle:
+                for entry in self.ring:
+                    payload = truth.state_payload(
+                        self.config.vehicle_name,
+                        entry.model,
+                        entry.snapshot,
+                        entry.tether,
+                        status,
+                        self._geodetic(entry.snapshot.state),
+                    )
+                    handle.write(json.dumps(payload) + "\n")
+        except OSError as exc:
+            log.error("could not write the divergence log %s: %s", path, exc)
+            return None
+        return path
+
+    # ================================================================== commands and faults
+    def _on_command(self, leaf: str, payload: bytes) -> tuple[bool, str]:
+        """Zenoh thread: check and enqueue."""
+        if leaf not in ("fault", "wind"):
+            return False, f"unknown command key '{leaf}': expected 'fault' or 'wind'"
+        try:
+            command = faults.parse(payload, default_kind="wind" if leaf == "wind" else None)
+        except ValueError as exc:
+            return False, str(exc)
+        self.commands_in.put(command)
+        return True, f"queued {faults.to_json(command)}"
+
+    def inject(self, command: faults.Command) -> None:
+        """Queue a command from this process (tests, scripts)."""
+        self.commands_in.put(command)
+
+    def _apply_commands(self) -> None:
+        while True:
+            try:
+                command = self.commands_in.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                text = self._apply(command)
+                log.warning("fault/command applied at t = %.3f s: %s", self.time_us * 1e-6, text)
+                self._event(text)
+            except ValueError as exc:
+                log.warning("command %s not applied: %s", faults.to_json(command), exc)
+                self._event(f"rejected {faults.NAMES[type(command)]}: {exc}")
+            self._update_running_json()
+
+    def _apply(self, command: faults.Command) -> str:
+        now_s = self.time_us * 1e-6
+        if isinstance(command, faults.MotorFailure):
+            if command.motor > self.motor_count:
+                raise ValueError(f"motor must be 1..{self.motor_count}, got {command.motor}")
+            self.rotors.set_health(command.motor - 1, command.factor)
+            return f"motor {command.motor} thrust x {command.factor:g}"
+        if isinstance(command, faults.GpsLoss):
+            self.gps.forced_outage_until = (
+                math.inf if command.duration_s is None else now_s + command.duration_s
+            )
+            return "GPS lost" + (f" for {command.duration_s:g} s" if command.duration_s is not None else "")
+        if isinstance(command, faults.GpsRestore):
+            self.gps.forced_outage_until = None
+            return "GPS restored"
+        if isinstance(command, faults.WindChange):
+            self.wind = Wind(
+                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence
+            )
+            self.model = world.with_wind(self.model, self.wind)
+            return f"wind mean now {list(command.mean)} m/s"
+        if isinstance(command, faults.WindGust):
+            gust = Gust(
+                start=self.state.time, duration=command.duration_s, amplitude=np.array(command.amplitude)
+            )
+            self.wind = Wind(mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence)
+            self.model = world.with_wind(self.model, self.wind)
+            return f"gust {list(command.amplitude)} m/s over {command.duration_s:g} s"
+        if isinstance(command, faults.TetherSnag):
+            if not self.tether_status.attached or self.model.links == 0:
+                raise ValueError("no attached tether to snag")
+            self.model, self.state = world.snag(self.model, self.state, command.node)
+            self.tether_status.snagged = True
+            self.tether_status.snag_node = self.model.links
+            anchor = self.model.tether.anchor.round(3).tolist()
+            return f"tether snagged at node {self.model.links}, anchored at {anchor}"
+        if isinstance(command, faults.TetherBreak):
+            if not self.tether_status.attached or self.model.links == 0:
+                raise ValueError("no attached tether to break")
+            self.model, self.state = world.detach(self.model, self.state)
+            self.tether_status.attached = False
+            return "tether broke at the vehicle"
+        raise ValueError(f"unsupported command {command!r}")  # pragma: no cover
+
+    def _event(self, text: str) -> None:
+        self.events.append({"time": self.time_us * 1e-6, "text": text})
+
+    # ================================================================== config query and reports
+    def _update_running_json(self) -> None:
+        """The config query's answer, rebuilt on the main thread whenever the world changes."""
+        data = {
+            "schema": "tethersim.truth.config/1",
+            "vehicle": self.config.vehicle_name,
+            "config": config_module.to_dict(self.config),
+            "running": {
+                "wind_mean": self.wind.mean.tolist(),
+                "gust": None
+                if self.wind.gust is None
+                else {
+                    "start": self.wind.gust.start,
+                    "duration": self.wind.gust.duration,
+                    "amplitude": self.wind.gust.amplitude.tolist(),
+                },
+                "tether_links": self.model.links,
+                "tether_attached": self.tether_status.attached,
+                "tether_snagged": self.tether_status.snagged,
+                "anchor": None
+                if self.model.tether.anchor is None or not self.model.links
+                else self.model.tether.anchor.tolist(),
+                "motor_health": self.rotors.health.tolist(),
+                "motor_count": self.motor_count,
+            },
+        }
+        self._running_json = json.dumps(data)
+
+    def _config_json(self) -> str:
+        return self._running_json  # one atomic reference read: safe from the Zenoh thread
+
+    def summary(self) -> dict:
+        wall = (self.last_frame_wall - self._first_frame_wall) if self._first_frame_wall is not None else 0.0
+        sim = (self.time_us - self._first_frame_us) * 1e-6 if self._first_frame_wall is not None else 0.0
+        return {
+            "phase": self.phase,
+            "simulation_time_s": self.time_us * 1e-6,
+            "real_time_factor_overall": real_time_factor(sim, wall),
+            "wall_time_s": wall,
+            "pacing": self.pacer.stats.as_dict(),
+            "actuator_messages": self.actuator_messages,
+            "stale_answers": self.gate.stale_answers,
+            "link_issues": dict(self.link.decoder.issues) if self.link else {},
+            "connections": self.link.connections if self.link else 0,
+            "diverged": self.diverged_message or None,
+        }
+
+    def _status_log(self) -> None:
+        now = time.perf_counter()
+        if now - self._last_status_log < _STATUS_LOG_PERIOD_S:
+            return
+        self._last_status_log = now
+        stats = self.pacer.stats
+        log.info(
+            "t = %.1f s, %s, rtf %.2f, frames %d, late %d, worst lateness %.2f ms, issues %s",
+            self.time_us * 1e-6,
+            self.phase,
+            self._run_status().pacing["real_time_factor"],
+            stats.frames,
+            stats.late_frames,
+            stats.worst_lateness_s * 1e3,
+            dict(self.link.decoder.issues),
+        )
+
+    def _final_report(self) -> None:
+        summary = self.summary()
+        log.info("stopped: %s", json.dumps(summary))
+        if self.summary_path is not None:
+            try:
+                self.summary_path.parent.mkdir(parents=True, exist_ok=True)
+                self.summary_path.write_text(json.dumps(summary, indent=1), encoding="utf-8")
+            except OSError as exc:
+                log.error("could not write the summary %s: %s", self.summary_path, exc)
+
+
+def _next_due(due_us: int, interval_us: int, now_us: int) -> int:
+    """The next due time after `now_us`, on the interval grid unless it fell behind."""
+    due_us += interval_us
+    return due_us if due_us > now_us else now_us + interval_us
+
+
+def _copy_tether(status: truth.TetherStatus) -> truth.TetherStatus:
+    return truth.TetherStatus(status.attached, status.snagged, status.snag_node, status.original_links)

@@ -1,0 +1,153 @@
+"""Position constraints, SO(3) attitude PD and the mixer, checked against vehicle_model's geometry."""
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot_bridge import control
+from autopilot_bridge.params import ParamTable
+from autopilot_bridge.rotation import from_euler, to_euler
+from vehicle_model import rotors
+
+
+@pytest.fixture
+def gains():
+    return control.Gains.from_params(ParamTable())
+
+
+def test_allocation_matches_the_simulated_rotor_geometry():
+    ours = control.allocation_matrix(0.36, 0.016)
+    theirs = rotors.allocation_matrix(rotors.quad_x(0.36), 0.016)
+    np.testing.assert_allclose(ours, theirs, atol=1e-12)
+
+
+def test_mixer_inverts_the_rotor_model(gains):
+    collective, moment = 22.0, np.array([0.3, -0.2, 0.05])
+    u, saturated = control.mix(collective, moment, gains)
+    assert not saturated
+    rot = rotors.Rotors(rotors.quad_x(0.36), rotors.RotorParams())
+    rot.speeds = u.copy()  # steady state: speed = command
+    f, M = rot.wrench()
+    assert f == pytest.approx(collective, rel=1e-9)
+    np.testing.assert_allclose(M, moment, atol=1e-9)
+
+
+def test_mixer_keeps_thrust_and_gives_up_yaw_first(gains):
+    collective = 24.0
+    u, saturated = control.mix(collective, np.array([0.0, 0.0, 5.0]), gains)  # far more yaw than exists
+    assert saturated
+    thrusts = 12.0 * u**2
+    assert thrusts.sum() == pytest.approx(collective, rel=1e-6)
+    assert np.all(u <= 1.0) and np.all(u >= 0.0)
+
+
+def test_mixer_scales_roll_pitch_inside_the_motor_range(gains):
+    u, saturated = control.mix(40.0, np.array([6.0, 0.0, 0.0]), gains)
+    assert saturated and np.all(u <= 1.0 + 1e-12) and np.all(u >= 0.0)
+    A = control.allocation_matrix(0.36, 0.016)
+    wrench = A @ (12.0 * u**2)
+    assert wrench[0] == pytest.approx(40.0, rel=1e-6)  # collective kept
+    assert 0.0 < wrench[1] < 6.0  # roll reduced, same sign
+
+
+def test_thrust_constraint_limits_tilt_and_magnitude(gains):
+    F = np.array([40.0, 0.0, -10.0])  # asks for a 76 deg tilt
+    Fc = control.constrain_thrust(F, gains.thrust_min, gains.thrust_max, gains.tilt_max)
+    tilt = math.atan2(math.hypot(Fc[0], Fc[1]), -Fc[2])
+    assert tilt == pytest.approx(gains.tilt_max, abs=1e-9)
+    assert Fc[2] == pytest.approx(-10.0)  # vertical kept
+    big = control.constrain_thrust(
+        np.array([0.0, 0.0, -200.0]), gains.thrust_min, gains.thrust_max, gains.tilt_max
+    )
+    assert np.linalg.norm(big) == pytest.approx(gains.thrust_max)
+    down = control.constrain_thrust(
+        np.array([0.0, 0.0, 30.0]), gains.thrust_min, gains.thrust_max, gains.tilt_max
+    )
+    assert down[2] < 0.0 and np.linalg.norm(down) >= gains.thrust_min - 1e-9
+
+
+def test_velocity_setpoint_is_the_pd_and_clamps(gains):
+    v = control.velocity_setpoint(np.zeros(3), np.array([1.0, 0.0, -0.5]), np.zeros(3), gains.pos_p, 5, 2, 1)
+    np.testing.assert_allclose(v, gains.pos_p * np.array([1.0, 0.0, -0.5]))
+    far = control.velocity_setpoint(
+        np.zeros(3), np.array([100.0, 100.0, -100.0]), np.zeros(3), gains.pos_p, 2.0, 1.5, 1.0
+    )
+    assert np.linalg.norm(far[:2]) == pytest.approx(2.0) and far[2] == pytest.approx(-1.5)
+    vel_only = control.velocity_setpoint(
+        np.zeros(3),
+        np.array([math.nan, math.nan, math.nan]),
+        np.array([0.0, 0.0, 0.7]),
+        gains.pos_p,
+        2.0,
+        1.5,
+        1.0,
+    )
+    np.testing.assert_allclose(vel_only, [0.0, 0.0, 0.7])
+
+
+def test_hover_thrust_vector_is_weight_plus_external_load(gains):
+    F = control.thrust_vector(np.zeros(3), np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 1.5]), gains)
+    np.testing.assert_allclose(F, [0.0, 0.0, -(gains.mass * gains.gravity + 1.5)])
+
+
+def test_attitude_from_thrust_points_body_down_against_thrust():
+    F = np.array([3.0, -2.0, -20.0])
+    R = control.attitude_from_thrust(F, 0.7)
+    np.testing.assert_allclose(R @ np.array([0, 0, -1.0]), F / np.linalg.norm(F), atol=1e-12)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert to_euler(control.attitude_from_thrust(np.array([0, 0, -20.0]), 0.7))[2] == pytest.approx(0.7)
+
+
+def test_attitude_moment_is_zero_at_the_setpoint_and_restoring(gains):
+    R = from_euler(0.1, -0.05, 0.3)
+    assert np.allclose(control.attitude_moment(R, R, np.zeros(3), 0.0, gains), 0.0)
+    tilted = from_euler(0.2, 0.0, 0.0)
+    M = control.attitude_moment(tilted, np.eye(3), np.zeros(3), 0.0, gains)
+    assert M[0] < 0.0  # rolled right: push back left
+    damping = control.attitude_moment(np.eye(3), np.eye(3), np.array([0.0, 1.0, 0.0]), 0.0, gains)
+    assert damping[1] < 0.0
+
+
+def test_integral_is_frozen_while_saturated_and_clamped():
+    table = ParamTable()
+    table.set("MPC_Z_VEL_I_ACC", 2.0)
+    g = control.Gains.from_params(table)
+    i0 = np.zeros(3)
+    assert np.all(control.update_integral(i0, np.zeros(3), np.array([0, 0, 1.0]), 0.02, g, True) == 0)
+    i = i0
+    for _ in range(10000):
+        i = control.update_integral(i, np.zeros(3), np.array([0, 0, 1.0]), 0.02, g, False)
+    assert i[2] == pytest.approx(g.integral_limit[2])
+
+
+def test_position_control_level_descent_has_no_horizontal_thrust(gains):
+    from autopilot_bridge.topics import Setpoint
+
+    sp = Setpoint(
+        position=np.array([5.0, 0.0, math.nan]),
+        velocity=np.array([0.0, 0.0, 0.7]),
+        yaw=0.0,
+        max_horizontal_speed=2.0,
+        max_up_speed=2.0,
+        max_down_speed=1.0,
+    )
+    out = control.position_control(
+        np.zeros(3), np.zeros(3), np.eye(3), sp, np.zeros(3), np.zeros(3), 0.02, gains
+    )
+    assert out.thrust_vector[0] > 0.0  # toward the setpoint 5 m north
+    sp.level = True
+    level = control.position_control(
+        np.zeros(3), np.zeros(3), np.eye(3), sp, np.zeros(3), np.zeros(3), 0.02, gains
+    )
+    assert level.thrust_vector[0] == 0.0 and level.thrust_vector[1] == 0.0
+    assert level.thrust_vector[2] < 0.0  # still holding itself up, descending gently
+
+
+def test_feedforward_choice():
+    from autopilot_bridge.topics import TetherEstimate
+
+    t = TetherEstimate(force_ned=np.array([0.3, -0.1, 1.5]), weight_offset=1.4, valid=True)
+    np.testing.assert_allclose(control.feedforward_force(t, True, True), [0.3, -0.1, 1.5])
+    np.testing.assert_allclose(control.feedforward_force(t, True, False), [0.0, 0.0, 1.4])
+    np.testing.assert_allclose(control.feedforward_force(t, False, False), [0.0, 0.0, 0.0])

@@ -1,0 +1,129 @@
+"""The estimator converges on synthetic sensor data; truth mode follows HIL_STATE_QUATERNION."""
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot_bridge import geo
+from autopilot_bridge.estimator import Estimator
+from autopilot_bridge.params import ParamTable
+from autopilot_bridge.rotation import from_euler, to_euler, to_quaternion
+from autopilot_bridge.topics import GpsSample, ImuSample, TruthSample
+
+REF = (47.397742, 8.545594, 488.0)
+G = 9.796
+DECL = math.radians(3.0)
+FIELD = 0.48 * np.array(
+    [
+        math.cos(math.radians(63.3)) * math.cos(DECL),
+        math.cos(math.radians(63.3)) * math.sin(DECL),
+        math.sin(math.radians(63.3)),
+    ]
+)
+
+
+def pressure(alt):
+    return 1013.25 * (1.0 - alt / 44330.77) ** (1.0 / 0.190263)
+
+
+def feed_static(est, R, position, seconds, rng, gyro_bias=None, t0=1_000_000):
+    """A vehicle at rest with attitude R at `position` (NED from REF): noisy IMU at 250 Hz, GPS at 10 Hz."""
+    gyro_bias = np.zeros(3) if gyro_bias is None else gyro_bias
+    t = t0
+    for k in range(int(seconds * 250)):
+        accel = R.T @ np.array([0.0, 0.0, -G]) + rng.normal(0, 0.05, 3)
+        est.update_imu(
+            ImuSample(
+                t,
+                accel,
+                gyro_bias + rng.normal(0, 0.003, 3),
+                R.T @ FIELD + rng.normal(0, 0.002, 3),
+                pressure(REF[2] - position[2]) + rng.normal(0, 0.01),
+                8191,
+            )
+        )
+        if k % 25 == 0:
+            noisy = position + rng.normal(0, 0.1, 3)
+            lat, lon, alt = geo.to_geodetic(*noisy, *REF)
+            est.update_gps(GpsSample(t, lat, lon, alt, rng.normal(0, 0.05, 3), 0.5, 0.8, 3, 12))
+        t += 4000
+    return t
+
+
+def test_attitude_converges_from_rest_including_heading_and_gyro_bias():
+    rng = np.random.default_rng(3)
+    est = Estimator(ParamTable())
+    R = from_euler(0.15, -0.1, 1.2)
+    bias = np.array([0.01, -0.008, 0.005])
+    feed_static(est, R, np.zeros(3), 60.0, rng, gyro_bias=bias)
+    e = est.estimate
+    assert e.attitude_valid
+    roll, pitch, yaw = to_euler(e.attitude)
+    assert roll == pytest.approx(0.15, abs=0.01)
+    assert pitch == pytest.approx(-0.1, abs=0.01)
+    assert yaw == pytest.approx(1.2, abs=0.02)
+    np.testing.assert_allclose(est.attitude.gyro_bias, bias, atol=0.003)
+
+
+def test_position_converges_to_gps_and_reports_health():
+    rng = np.random.default_rng(4)
+    est = Estimator(ParamTable())
+    assert not est.health()["position"]
+    t = feed_static(est, np.eye(3), np.zeros(3), 3.0, rng)  # origin is the first good fix
+    t = feed_static(est, np.eye(3), np.zeros(3), 10.0, rng, t0=t)
+    e = est.estimate
+    assert est.health() == {"attitude": True, "position": True, "gps": True, "origin": True}
+    assert np.linalg.norm(e.position) < 0.3
+    assert np.linalg.norm(e.velocity) < 0.1
+
+
+def test_gps_silence_makes_the_position_unhealthy():
+    rng = np.random.default_rng(5)
+    est = Estimator(ParamTable())
+    t = feed_static(est, np.eye(3), np.zeros(3), 5.0, rng)
+    assert est.health()["position"]
+    for _ in range(int(1.5 * 250)):  # IMU only
+        est.update_imu(ImuSample(t, np.array([0, 0, -G]), np.zeros(3), FIELD, pressure(REF[2]), 8191))
+        t += 4000
+    assert not est.health()["gps"] and not est.health()["position"]
+
+
+def test_truth_mode_uses_hil_state_quaternion():
+    table = ParamTable()
+    table.set("EST_USE_TRUTH", 1)
+    est = Estimator(table)
+    R = from_euler(0.05, 0.02, -0.4)
+    lat, lon, alt = geo.to_geodetic(0.0, 0.0, 0.0, *REF)
+    est.update_truth(
+        TruthSample(1000, to_quaternion(R), np.zeros(3), lat, lon, alt, np.zeros(3), np.zeros(3))
+    )
+    lat2, lon2, alt2 = geo.to_geodetic(2.0, -1.0, -3.0, *REF)
+    est.update_truth(
+        TruthSample(5000, to_quaternion(R), np.zeros(3), lat2, lon2, alt2, np.array([0.5, 0, 0]), np.zeros(3))
+    )
+    est.update_imu(ImuSample(5000, R.T @ np.array([0, 0, -G]), np.zeros(3), R.T @ FIELD, 1000.0, 8191))
+    e = est.estimate
+    np.testing.assert_allclose(e.attitude, R, atol=1e-9)
+    np.testing.assert_allclose(e.position, [2.0, -1.0, -3.0], atol=1e-6)
+    assert e.position_valid and e.velocity[0] == pytest.approx(0.5)
+
+
+def test_time_running_backwards_resets_the_estimate():
+    rng = np.random.default_rng(6)
+    est = Estimator(ParamTable())
+    feed_static(est, np.eye(3), np.zeros(3), 3.0, rng)
+    assert est.estimate.origin_valid
+    est.update_imu(ImuSample(1000, np.array([0, 0, -G]), np.zeros(3), FIELD, pressure(REF[2]), 8191))
+    assert not est.estimate.origin_valid and not est.estimate.attitude_valid
+
+
+def test_geodesy_round_trip_and_agreement_with_the_simulator_frame():
+    from sitl.geodesy import Geodetic, LocalFrame
+
+    frame = LocalFrame(Geodetic(*REF))
+    g = frame.to_geodetic(7.0, -4.0, -9.0)
+    n, e, d = geo.to_local(g.latitude_deg, g.longitude_deg, g.altitude_m, *REF)
+    assert (n, e, d) == pytest.approx((7.0, -4.0, -9.0), abs=1e-3)
+    back = geo.to_local(*geo.to_geodetic(3.0, 5.0, -2.0, *REF), *REF)
+    assert back == pytest.approx((3.0, 5.0, -2.0), abs=1e-9)

@@ -1,0 +1,113 @@
+"""`tethersim up`: starts the stack, shows a live status, stops everything on Ctrl-C, and stops the
+rest when one child dies."""
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+from stack_procs import ROOT, free_port
+
+pytestmark = pytest.mark.integration
+
+
+def launch(*extra: str) -> subprocess.Popen:
+    args = [
+        "--speed",
+        "0",
+        "--sim-port",
+        str(free_port(socket.SOCK_STREAM)),
+        "--gcs-port",
+        str(free_port()),
+        "--qgc-port",
+        str(free_port()),
+        "--api-port",
+        str(free_port()),
+        "--mavsdk-port",
+        str(free_port()),
+        "--status-interval",
+        "0.2",
+        *extra,
+    ]
+    return subprocess.Popen(
+        [sys.executable, "-m", "scenarios.cli", "up", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def read_until(proc, pattern: str, timeout: float, lines: list[str]) -> re.Match:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        match = re.search(pattern, line)
+        if match:
+            return match
+    raise AssertionError(f"no {pattern!r} in output:\n{''.join(lines[-30:])}")
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is gone for our purposes
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def pids(lines: list[str]) -> dict[str, int]:
+    return {
+        m.group(1): int(m.group(2)) for line in lines if (m := re.match(r"started (.+) \(pid (\d+)\)", line))
+    }
+
+
+def test_up_shows_status_and_ctrl_c_stops_every_child():
+    zenoh = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+    proc = launch("--zenoh", zenoh)
+    lines: list[str] = []
+    try:
+        read_until(proc, re.escape(f"Zenoh          : {zenoh}"), 30, lines)
+        assert any(re.search(r"MAVSDK\s+: udpin://0\.0\.0\.0:\d+", line) for line in lines)
+        read_until(
+            proc, r"sim\s+\d+\.\d s\s+x\d+\.\d real time\s+AUTO_LOITER\s+disarmed\s+alt\s+-?\d", 90, lines
+        )
+        children = pids(lines)
+        assert set(children) == {"physics server", "autopilot", "telemetry mirror"}
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0, out
+        assert "stopped" in out
+        assert not any(alive(pid) for pid in children.values())
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_a_dying_child_is_reported_and_the_rest_stop():
+    proc = launch("--no-zenoh")
+    lines: list[str] = []
+    try:
+        read_until(proc, r"AUTO_LOITER", 90, lines)
+        children = pids(lines)
+        os.kill(children["autopilot"], signal.SIGKILL)
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 1
+        assert "autopilot exited" in out
+        assert not any(alive(pid) for pid in children.values())
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -1,0 +1,84 @@
+"""Sitl mode: the library's hover flies on the real stack (physics server and autopilot processes on
+free ports, lockstep, MAVLink ground station), passes, records a tlog pymavlink reads, and two runs
+with the same seed give byte-identical time series."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+from scenarios import Scenario, run
+
+ROOT = Path(__file__).resolve().parents[2]
+HOVER = ROOT / "scenarios" / "library" / "hover.toml"
+
+
+@pytest.fixture(scope="module")
+def two_hovers(tmp_path_factory) -> tuple[Path, Path, subprocess.CompletedProcess]:
+    """The hover twice: once from the command line (with plots), once through the Python API."""
+    first = tmp_path_factory.mktemp("hover_cli")
+    proc = subprocess.run(
+        [sys.executable, "-m", "scenarios.cli", "scenario", "run", str(HOVER), "--out", str(first)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    second = tmp_path_factory.mktemp("hover_api")
+    run(Scenario.load(HOVER), second, progress=False, plots=False)
+    return first, second, proc
+
+
+@pytest.mark.integration
+def test_hover_passes_in_sitl(two_hovers) -> None:
+    first, _, proc = two_hovers
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "hover (sitl): PASS" in proc.stdout
+    assert "s of simulation" in proc.stderr  # progress on stderr
+    summary = json.loads((first / "summary.json").read_text())
+    assert summary["passed"] is True and summary["mode"] == "sitl"
+    assert summary["sitl"]["missing_truth_frames"] == 0
+    assert summary["sitl"]["exit_codes"] == {"autopilot": 0, "sim": 0}
+    hold = next(c for c in summary["criteria"] if c["name"] == "hold_altitude")
+    assert hold["window"][1] - hold["window"][0] == pytest.approx(30.0, abs=0.01)
+    for name in ("report.md", "link_angles.png", "tether_shape.png", "timeseries.csv"):
+        assert (first / name).is_file()
+
+
+@pytest.mark.integration
+def test_the_flight_log_is_a_tlog_pymavlink_reads(two_hovers) -> None:
+    first, _, _ = two_hovers
+    log = mavutil.mavlink_connection(str(first / "flight.tlog"))
+    kinds: dict[str, int] = {}
+    acks = set()
+    modes = set()
+    while (msg := log.recv_match()) is not None:
+        kind = msg.get_type()
+        kinds[kind] = kinds.get(kind, 0) + 1
+        if kind == "COMMAND_ACK" and msg.result == 0:
+            acks.add(msg.command)
+        if kind == "HEARTBEAT" and msg.get_srcSystem() == 1:
+            modes.add((msg.custom_mode >> 16) & 0xFF)
+    assert kinds.get("HEARTBEAT", 0) > 10 and kinds.get("ATTITUDE", 0) > 100
+    assert {400, 22, 176} <= acks  # arm, takeoff, set mode (hold, land), all accepted
+    assert 4 in modes  # AUTO (takeoff, loiter, land)
+    assert log.timestamp > 1e9  # wall-clock stamps, as MAVProxy writes them
+
+
+@pytest.mark.integration
+def test_same_seed_same_time_series_in_lockstep(two_hovers) -> None:
+    first, second, _ = two_hovers
+    a = (first / "timeseries.csv").read_bytes()
+    b = (second / "timeseries.csv").read_bytes()
+    assert len(a.splitlines()) > 30 * 100  # the 30 s hold alone is 3000 rows at >= 100 Hz
+    assert a == b
+    modes = {line.rsplit(b",", 1)[1] for line in a.splitlines()[1:]}
+    assert {b"TAKEOFF", b"HOLD", b"LAND"} <= modes

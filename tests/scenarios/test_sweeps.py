@@ -1,0 +1,136 @@
+"""Sweeps: one row a run in results.csv, written as runs finish (so an interrupted sweep keeps them),
+plots over the grid, local worker processes or a Dask cluster, and a bad value refused up front."""
+
+from __future__ import annotations
+
+import csv
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import tomli_w
+
+from scenarios import Scenario, ScenarioError
+from scenarios.sweep import parse_settings, run_sweep
+
+ROOT = Path(__file__).resolve().parents[2]
+
+SHORT_HOVER = {
+    "name": "short_hover",
+    "mode": "direct",
+    "preset": "paper",
+    "duration": 2.0,
+    "environment": {"air_density": 0.0},
+    "initial": {"state": "hovering", "position": [0.0, 0.0, -1.0], "tether": "horizontal"},
+    "steps": [{"action": "hold", "duration": 2.0, "name": "hover"}],
+    "criteria": [
+        {"kind": "position_error", "max": 0.5, "name": "held"},
+        {"kind": "links_not_settled", "min_range_deg": 1.0, "last": 1.0},
+    ],
+}
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_sweep_writes_one_row_per_run_with_parameters_and_metrics(tmp_path: Path) -> None:
+    scenario = Scenario.from_dict(SHORT_HOVER)
+    grid = parse_settings(["tether.stiffness=0,0.2", "tether.damping=0,0.1"])
+    outcome = run_sweep(scenario, grid, tmp_path, workers=2, progress=False)
+    rows = _rows(tmp_path / "results.csv")
+    assert len(rows) == 4 and outcome.all_passed
+    assert sorted((float(r["tether.stiffness"]), float(r["tether.damping"])) for r in rows) == [
+        (0.0, 0.0),
+        (0.0, 0.1),
+        (0.2, 0.0),
+        (0.2, 0.1),
+    ]
+    for r in rows:
+        assert r["passed"] == "True"
+        assert float(r["held"]) < 0.5 and float(r["tension_max_n"]) > 0.0
+        assert (Path(r["out_dir"]) / "summary.json").is_file()
+    # damping takes energy out of the swing: less range over the last 4 s with it than without
+    by_point = {(float(r["tether.stiffness"]), float(r["tether.damping"])): r for r in rows}
+    assert float(by_point[(0.2, 0.1)]["theta_range_last4s_max_deg"]) < float(
+        by_point[(0.0, 0.0)]["theta_range_last4s_max_deg"]
+    )
+    assert (tmp_path / "sweep_held.png").is_file()
+
+
+def test_a_bad_value_stops_the_sweep_before_any_run(tmp_path: Path) -> None:
+    scenario = Scenario.from_dict(SHORT_HOVER)
+    with pytest.raises(ScenarioError, match=r"tether\.damping: expected a number >= 0.*tether\.damping': -1"):
+        run_sweep(scenario, parse_settings(["tether.damping=0.1,-1"]), tmp_path, progress=False)
+    assert not (tmp_path / "results.csv").exists()
+    with pytest.raises(ScenarioError, match="KEY=V1,V2"):
+        parse_settings(["tether.damping"])
+
+
+@pytest.mark.integration
+def test_an_interrupted_sweep_keeps_the_rows_already_finished(tmp_path: Path) -> None:
+    path = tmp_path / "hover.toml"
+    path.write_text(
+        tomli_w.dumps(
+            {**SHORT_HOVER, "duration": 4.0, "steps": [{"action": "hold", "duration": 4.0, "name": "hover"}]}
+        )
+    )
+    out = tmp_path / "sweep"
+    values = ",".join(f"{0.05 * i:g}" for i in range(8))
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "scenarios.cli",
+            "scenario",
+            "sweep",
+            str(path),
+            "--set",
+            f"tether.stiffness={values}",
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    results = out / "results.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if results.exists() and len(results.read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the sweep finished before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    rows = _rows(results)
+    assert 1 <= len(rows) < 8
+    assert all(r["passed"] in ("True", "False") and r["wall_time_s"] for r in rows)  # complete rows only
+    assert "interrupted" in stdout
+    assert "[" in stderr and "runs" in stderr  # the progress bar
+
+
+@pytest.mark.integration
+def test_sweep_runs_on_a_dask_cluster(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        outcome = run_sweep(
+            Scenario.from_dict(SHORT_HOVER),
+            parse_settings(["tether.stiffness=0,0.2"]),
+            tmp_path,
+            dask_address=cluster.scheduler_address,
+            progress=False,
+        )
+    rows = _rows(tmp_path / "results.csv")
+    assert len(rows) == 2 and outcome.all_passed
+    assert {float(r["tether.stiffness"]) for r in rows} == {0.0, 0.2}
