@@ -40,7 +40,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(extra: list[str], zenoh: bool, summary: Path) -> tuple[subprocess.Popen, int]:
+def start_server(extra: list[str], zenoh: bool, summary: Path, priority: int) -> tuple[subprocess.Popen, int]:
     port = free_port()
     command = [
         sys.executable,
@@ -60,6 +60,8 @@ def start_server(extra: list[str], zenoh: bool, summary: Path) -> tuple[subproce
         *extra,
     ]
     command += ["--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"] if zenoh else ["--no-zenoh"]
+    if priority:
+        command += ["--realtime-priority", str(priority)]
     proc = subprocess.Popen(
         command, cwd=REPO, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1")
     )
@@ -90,6 +92,7 @@ def fly(sock: socket.socket, seconds: float) -> dict:
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     controls = [0.0] * 16
     busy = 0.0
+    cpu0 = 0.0
     start_wall = start_sim = None
     window_wall = window_sim = None
     windows: list[float] = []
@@ -109,6 +112,7 @@ def fly(sock: socket.socket, seconds: float) -> dict:
         sim = last.time_usec * 1e-6
         if start_wall is None and sim >= 1.0:  # one simulated second of warm-up
             start_wall, start_sim, frames, busy = t0, sim, 0, 0.0
+            cpu0 = time.process_time()
             window_wall, window_sim = t0, sim
         sock.sendall(mav.hil_actuator_controls_encode(last.time_usec, controls, 129, 1).pack(mav))
         busy += time.perf_counter() - t0
@@ -127,6 +131,7 @@ def fly(sock: socket.socket, seconds: float) -> dict:
                 "best_window_rtf": max(windows),
                 "wall_per_frame_us": wall / frames * 1e6,
                 "autopilot_per_frame_us": busy / frames * 1e6,
+                "autopilot_cpu_per_frame_us": (time.process_time() - cpu0) / frames * 1e6,
             }
 
 
@@ -165,14 +170,23 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds measured per case")
     parser.add_argument("--no-zenoh", action="store_true", help="run the server without its Zenoh session")
+    parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=0,
+        metavar="PRIO",
+        help="SCHED_FIFO priority PRIO for the server's frame loop and this autopilot (a shared machine)",
+    )
     parser.add_argument("--json", type=Path, help="write the figures here")
     parser.add_argument("--strict", action="store_true", help="exit 1 if a case is below the 10x floor")
     args = parser.parse_args()
     results = {}
+    if args.realtime_priority:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime_priority))
     with tempfile.TemporaryDirectory() as tmp:
         for name, extra in CASES.items():
             summary = Path(tmp) / f"summary-{len(results)}.json"
-            proc, port = start_server(extra, not args.no_zenoh, summary)
+            proc, port = start_server(extra, not args.no_zenoh, summary, args.realtime_priority)
             try:
                 sock = connect(port)
                 figures = fly(sock, args.seconds)
@@ -180,10 +194,14 @@ def main() -> int:
             finally:
                 proc.terminate()
                 proc.wait(30)
+            served = json.loads(summary.read_text())
+            figures["server_cpu_per_frame_us"] = served["cpu_time_s"] / max(1, served["frames"]) * 1e6
             figures["server_frame_us"] = server_frame_cost(extra[1])
             results[name] = figures
+    scheduling = f"SCHED_FIFO {args.realtime_priority}" if args.realtime_priority else "normal scheduling"
     print(
         f"lockstep, 1 kHz physics, 250 Hz sensor frames, noise on, Zenoh {'off' if args.no_zenoh else 'on'}, "
+        f"{scheduling}, "
         f"{args.seconds:g} s simulated per case, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}"
     )
     ok = True
@@ -191,12 +209,17 @@ def main() -> int:
         other = f["wall_per_frame_us"] - f["server_frame_us"] - f["autopilot_per_frame_us"]
         passed = f["median_window_rtf"] >= FLOOR
         ok &= passed
+        cpu = f["server_cpu_per_frame_us"] + f["autopilot_cpu_per_frame_us"]
         print(
             f"  {name:15s} {f['real_time_factor']:6.1f}x real time over the run, median 1-s window "
             f"{f['median_window_rtf']:.1f}x, best {f['best_window_rtf']:.1f}x ({'ok' if passed else 'BELOW'} "
-            f"floor {FLOOR:g}x)\n  {'':15s} per frame {f['wall_per_frame_us']:.0f} us = server "
-            f"{f['server_frame_us']:.0f} us (best of 12 in-process repeats) + autopilot "
+            f"floor {FLOOR:g}x)\n  {'':15s} per frame {f['wall_per_frame_us']:.0f} us wall = server frame "
+            f"{f['server_frame_us']:.0f} us (compute only, best of 12 in-process repeats) + autopilot "
             f"{f['autopilot_per_frame_us']:.0f} us + TCP hops and scheduling {other:.0f} us"
+            f"\n  {'':15s} CPU per frame (user + system, all threads): "
+            f"server {f['server_cpu_per_frame_us']:.0f} us"
+            f" + autopilot {f['autopilot_cpu_per_frame_us']:.0f} us = {cpu:.0f} us, i.e. "
+            f"{4000.0 / cpu:.1f}x if the two processes had the machine to themselves"
         )
     print(
         "  bound: the turn-taking round trip; the server's share is Python per-step overhead around the "

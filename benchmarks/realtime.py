@@ -3,6 +3,8 @@
 Why: without lockstep the server paces frames to absolute wall-clock deadlines (frame k due at
 start + k x 4 ms), so one late frame must not shift the next and simulated time minus wall time must
 stay bounded. Floors: 99th percentile of frame lateness below 1 ms, no drift beyond 5 ms, over 60 s.
+Drift is measured as the change of the mean offset (simulated minus wall time) from the first second
+to the last, so it shows accumulation; a single late frame shows in the lateness figures instead.
 
 The server runs as a real process for --duration simulated seconds at real time (`--no-lockstep`); a
 pymavlink autopilot answers every frame, as a real-time autopilot would. The lateness figures are the
@@ -114,7 +116,7 @@ def main() -> int:
 
     pacing = result["pacing"]
     p99, p999, worst = pacing["lateness_p99_ms"], pacing["lateness_p999_ms"], pacing["worst_lateness_ms"]
-    drift = pacing["worst_drift_ms"]
+    drift = abs(pacing["drift_ms"])
     scheduling = f"SCHED_FIFO {args.realtime_priority}" if args.realtime_priority else "normal scheduling"
     print(
         f"real time, {args.preset} preset, {args.duration:g} s, Zenoh {'off' if args.no_zenoh else 'on'}, "
@@ -129,8 +131,9 @@ def main() -> int:
         f"p99.9 {p999:.2f} ms, worst {worst:.2f} ms (10 us bins)"
     )
     print(
-        f"  drift: worst |simulated - wall| {drift:.2f} ms (floor {DRIFT_FLOOR_MS:g}); "
-        f"overall real-time factor {result['real_time_factor_overall']:.4f}"
+        f"  drift (mean simulated - wall, last second minus first): {pacing['drift_ms']:+.3f} ms "
+        f"(floor {DRIFT_FLOOR_MS:g}); largest single offset {pacing['worst_offset_ms']:.2f} ms; "
+        f"overall real-time factor {result['real_time_factor_overall']:.5f}"
     )
     ok = p99 < P99_FLOOR_MS and drift < DRIFT_FLOOR_MS and pacing["rebases"] == 0
     print("  floors:", "met" if ok else "MISSED")

@@ -125,7 +125,12 @@ def measure(endpoint: str, rate: float, duration: float, warmup: float, attach: 
     session = open_session(ZenohConfig(mode="peer", listen=("tcp/127.0.0.1:0",), connect=(endpoint,)))
     try:
         subscriber = session.declare_subscriber(KEY, on_sample)
-        time.sleep(warmup)
+        deadline = time.monotonic() + 60.0
+        while not arrivals and time.monotonic() < deadline:  # the publisher builds its model first
+            time.sleep(0.1)
+        if not arrivals:
+            raise SystemExit(f"no truth arrived from the publisher (logs in {tmp})")
+        time.sleep(warmup)  # then let the attached subscribers connect and settle
         with lock:
             arrivals.clear()
         t0 = time.time()
@@ -166,7 +171,8 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=125.0,
                     help="Hz published (default 125, the physics server's default)")
     ap.add_argument("--duration", type=float, default=20.0, help="seconds measured (default 20)")
-    ap.add_argument("--warmup", type=float, default=4.0, help="seconds before measuring (default 4)")
+    ap.add_argument("--warmup", type=float, default=4.0,
+                    help="seconds between the first sample and the measurement (default 4)")
     ap.add_argument("--no-attach", action="store_true",
                     help="without the dashboard and the two other subscribers")
     ap.add_argument("--json", type=Path, help="also write the result here")

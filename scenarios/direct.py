@@ -172,6 +172,7 @@ class DirectPilot:
         self.hold_speed = math.nan
         self.land_xy = np.zeros(2)
         self.last_position = np.array(home, dtype=float)
+        self.flew = hovering_at is not None  # since arming: which auto-disarm delay applies
         if hovering_at is None:
             self.armed, self.ground, self.mode = False, True, "disarmed"
         else:  # airborne start: armed, holding, the tether weight already learnt
@@ -196,7 +197,7 @@ class DirectPilot:
             return None
         if not self.ground:
             return "Arming denied: vehicle not landed"
-        self.armed, self.mode, self.ground_idle_since = True, "idle", math.nan
+        self.armed, self.mode, self.ground_idle_since, self.flew = True, "idle", math.nan, False
         return None
 
     def disarm(self, force: bool) -> str | None:
@@ -253,11 +254,13 @@ class DirectPilot:
             return
         if self.ground:
             if self.mode in ("takeoff", "hold") and height > p["LNDMC_ALT_GND"]:
-                self.ground = False
+                self.ground, self.flew = False, True
             if self.mode == "idle":
                 if math.isnan(self.ground_idle_since):
                     self.ground_idle_since = now
-                if p["COM_DISARM_LAND"] > 0.0 and now - self.ground_idle_since >= p["COM_DISARM_LAND"]:
+                # After a landing COM_DISARM_LAND; armed but never flown, COM_DISARM_PRFLT (as the commander).
+                delay = p["COM_DISARM_LAND"] if self.flew else p["COM_DISARM_PRFLT"]
+                if delay > 0.0 and now - self.ground_idle_since >= delay:
                     self.armed, self.mode = False, "disarmed"
             return
         hover = self.gains.mass * self.gains.gravity + self.observer.out.weight_offset

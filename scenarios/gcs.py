@@ -81,6 +81,8 @@ class GroundStation:
         self.acks: list[tuple[int, int]] = []
         self.param_values: dict[str, float] = {}
         self.seen_autopilot = False
+        self.keepalives = 0
+        self._stamp_at_last_heartbeat = -1
         self.estimate_usec = -1  # stamp of the latest GLOBAL_POSITION_INT
         # its latitude, longitude (deg), altitude (m AMSL) and altitude above the autopilot's home (m)
         self.estimate = (math.nan, math.nan, math.nan, math.nan)
@@ -135,6 +137,9 @@ class GroundStation:
         if stamp is not None:
             self.last_stamp_usec = self.first_frame_usec + int(stamp) * 1000
         if kind == "HEARTBEAT":
+            if stamp is None and self.last_stamp_usec == self._stamp_at_last_heartbeat:
+                self.keepalives += 1  # no stamped message since the last heartbeat: a wall-clock keep-alive
+            self._stamp_at_last_heartbeat = self.last_stamp_usec
             main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
             mode = MODE_NAMES.get((main, sub), f"{main}/{sub}")
             armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)

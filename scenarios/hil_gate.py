@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -55,7 +56,7 @@ class HilGate:
         """The autopilot connected to the gate: connect onward to the physics server."""
         conn, _ = self.listener.accept()
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sim = socket.create_connection(("127.0.0.1", self.sim_port), timeout=10.0)
+        sim = _connect(self.sim_port, timeout=10.0)
         sim.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sim.settimeout(None)
         self.autopilot, self.sim = conn, sim
@@ -96,3 +97,15 @@ class HilGate:
                 except OSError:
                     pass
         self.autopilot = self.sim = None
+
+
+def _connect(port: int, timeout: float) -> socket.socket:
+    """Connect to the server, retrying while it is not listening yet."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return socket.create_connection(("127.0.0.1", port), timeout=timeout)
+        except ConnectionRefusedError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)

@@ -229,7 +229,7 @@ def run_sitl(
     feed: TruthFeed | None = None
     selector = selectors.DefaultSelector()
     codes: dict = {}
-    state = {"due": 0, "latest": None, "frames": 0, "no_estimate": 0}
+    state = {"due": 0, "latest": None, "frames": 0, "no_estimate": 0, "missing_times": []}
 
     def take_truth(until_usec: int, wait: float) -> None:
         """Queue truth samples until one of time >= until_usec has arrived (or `wait` wall seconds)."""
@@ -269,6 +269,12 @@ def run_sitl(
         latest = state["latest"]
         if latest is None or latest["time_usec"] != t_usec:
             missing += 1
+            state["missing_times"].append(t_usec)
+            log.warning(
+                "no truth sample for t = %d us (latest: %s)",
+                t_usec,
+                None if latest is None else latest["time_usec"],
+            )
             return
         now = t_usec * 1e-6
         observation, position = _observation(latest, timeline, gear_height)
@@ -363,6 +369,8 @@ def run_sitl(
             "frames": gate.frames,
             "missing_truth_frames": missing,
             "missing_estimates": state["no_estimate"],
+            "missing_truth_times_us": state["missing_times"][:20],
+            "keepalive_heartbeats": gcs.keepalives,
             "truth_hz": server.rates.truth_hz,
             "gcs_messages": gcs.received,
             "statustexts": gcs.texts[-50:],

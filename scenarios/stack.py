@@ -26,6 +26,7 @@ from sitl import config as sim_config
 log = logging.getLogger("scenarios.stack")
 TETHERSIM = [sys.executable, "-m", "scenarios.cli"]
 STOP_TIMEOUT_S = 5.0
+READY_LINE = "listening for the autopilot"  # sitl/server.py logs it once everything is up
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -138,17 +139,21 @@ class Stack:
         )
 
     def wait_for_server(self, timeout: float = 60.0) -> None:
-        """Until the server accepts TCP connections (it opens Zenoh first, so Zenoh is up too)."""
+        """Until the server logs that it listens for the autopilot (its last start-up line: Zenoh is up too).
+
+        Not a probe connection: the server would take it for an autopilot and send it a frame,
+        which would advance the simulation before the run starts.
+        """
         deadline = time.monotonic() + timeout
+        log_file = self.dir / "sim.log"
         while time.monotonic() < deadline:
             self.check_alive()
             try:
-                with socket.create_connection(("127.0.0.1", self.ports.sim), timeout=0.5):
-                    pass
+                if READY_LINE in log_file.read_text(encoding="utf-8", errors="replace"):
+                    return
             except OSError:
-                time.sleep(0.1)
-                continue
-            return
+                pass
+            time.sleep(0.05)
         raise RuntimeError(
             f"the physics server did not listen on TCP {self.ports.sim} within {timeout:g} s "
             f"(see {self.dir / 'sim.log'})"

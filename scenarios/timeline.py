@@ -204,7 +204,10 @@ class Timeline:
             return now - self.phase_since >= a["duration"] - 1e-9
         if step.action == "wait_until":
             return a["condition"].holds(observation)
-        if step.action in ("takeoff", "goto") and a.get("wait", True):
+        if step.action == "takeoff" and a.get("wait", True):
+            # As the autopilot's navigator decides it: the altitude alone.
+            return math.isnan(self.target[2]) or abs(believed[2] - self.target[2]) < self.acceptance[1]
+        if step.action == "goto" and a.get("wait", True):
             return self.reached(believed)
         return True
 

@@ -14,7 +14,7 @@ import logging
 import select
 import socket
 import time
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 
 from sitl.hil_protocol import HilDecoder
@@ -60,6 +60,8 @@ class HilLink:
         self._queue: deque[memoryview] = deque()
         self._queued = 0
         self.decoder = HilDecoder(motor_count, system_id)
+        self._past_issues: Counter[str] = Counter()  # bad input of the connections before this one
+        self._logged_kinds: set[str] = set()
         self.last_receive = 0.0  # wall clock (perf_counter) of the last bytes received
         self.connections = 0
         self.dropped_messages = 0
@@ -75,6 +77,11 @@ class HilLink:
     @property
     def peer(self) -> tuple[str, int] | None:
         return self._peer
+
+    @property
+    def issues(self) -> dict[str, int]:
+        """Bad input discarded or clamped, by kind, over every connection so far."""
+        return dict(self._past_issues + self.decoder.issues)
 
     def close(self) -> None:
         self.disconnect("server stopping")
@@ -112,8 +119,8 @@ class HilLink:
             self._flush()
         if self._client is not None and self._client in ready:
             events = self._receive()
+        connected = self._listener in ready and self._accept()  # may replace (disconnect) a silent one
         disconnected, self._lost = self._lost, False
-        connected = self._listener in ready and self._accept()
         return PollResult(events, disconnected, connected)
 
     def _accept(self) -> bool:
@@ -140,6 +147,7 @@ class HilLink:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._client = conn
         self._peer = peer
+        self._past_issues += self.decoder.issues
         self.decoder = HilDecoder(self._motor_count, self._system_id)  # a fresh parser per connection
         self.last_receive = time.perf_counter()
         self.connections += 1
@@ -172,9 +180,11 @@ class HilLink:
             self.last_receive = time.perf_counter()
             events.extend(self.decoder.feed(data))
             for kind, detail in self.decoder.take_new_issues():
-                log.warning(
-                    "discarding bad input from the autopilot (%s, logged once per kind): %s", kind, detail
-                )
+                if kind not in self._logged_kinds:
+                    self._logged_kinds.add(kind)
+                    log.warning(
+                        "discarding bad input from the autopilot (%s, logged once per kind): %s", kind, detail
+                    )
             if len(data) < _RECV_SIZE:
                 break
         return events

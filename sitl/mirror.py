@@ -63,6 +63,7 @@ class _VehicleChannel:
     publishers: dict[str, zenoh.Publisher] = field(default_factory=dict)
     heartbeat: dict[str, Any] | None = None
     truth: TruthView = field(default_factory=TruthView)
+    truth_raw: bytes | None = None  # parsed only when someone asks for the status
     truth_meter: RateMeter = field(default_factory=lambda: RateMeter(2.0))
     entities: list[Any] = field(default_factory=list)
     link_was_up: bool = False
@@ -82,7 +83,7 @@ class Mirror:
         self._channels: dict[str, _VehicleChannel] = {}
         self._next_heartbeat = 0.0
         self._next_open = 0.0
-        self.bad_data = 0
+        self._unencodable: set[str] = set()
         if options.vehicle:
             self._channel(options.vehicle)
 
@@ -103,22 +104,27 @@ class Mirror:
 
     def _on_truth(self, sample: zenoh.Sample, channel: _VehicleChannel) -> None:
         now = self.clock()
-        try:
-            latest = json.loads(sample.payload.to_bytes())
-        except ValueError:
-            return
+        raw = sample.payload.to_bytes()
         with self._lock:
             channel.truth_meter.add(now)
             channel.truth.last_heard = now
-            channel.truth.latest = latest
+            channel.truth_raw = raw
 
     def status(self, name: str) -> dict[str, Any]:
         """The status answer for one vehicle (also what the queryable replies)."""
         channel = self._channels[name]
         now = self.clock()
+        self._check_silence(now)  # so that "up: false" and its link_losses count always agree
         with self._lock:
             channel.counters.rates_hz = channel.rates.rates(now)
             channel.truth.rate_hz = channel.truth_meter.rate(now)
+            if channel.truth_raw is not None:
+                try:
+                    latest = json.loads(channel.truth_raw)
+                except ValueError:
+                    latest = None
+                channel.truth.latest = latest if isinstance(latest, dict) else None
+                channel.truth_raw = None
             return status_payload(name, now, os.getpid(), channel.counters, channel.heartbeat, channel.truth)
 
     def _answer_status(self, query: zenoh.Query, channel: _VehicleChannel) -> None:
@@ -135,7 +141,14 @@ class Mirror:
                                                        encoding=zenoh.Encoding.APPLICATION_JSON,
                                                        congestion_control=zenoh.CongestionControl.DROP)
             channel.publishers[name] = publisher
-        publisher.put(json.dumps(payload, allow_nan=False))
+        try:
+            text = json.dumps(payload, allow_nan=False)
+        except (TypeError, ValueError) as exc:  # a field pymavlink decoded into something JSON cannot hold
+            if name not in self._unencodable:
+                self._unencodable.add(name)
+                log.warning("cannot publish %s as JSON (%s); skipping it (logged once)", name, exc)
+            return
+        publisher.put(text)
 
     # ------------------------------------------------------------------ MAVLink side
     def _open(self, now: float) -> None:
@@ -172,7 +185,6 @@ class Mirror:
         """Publish one received message (a pymavlink message object)."""
         name = msg.get_type()
         if name == "BAD_DATA":
-            self.bad_data += 1
             with self._lock:
                 for channel in self._channels.values():
                     channel.counters.bad_data += 1
@@ -192,14 +204,15 @@ class Mirror:
                 channel.heartbeat = payload  # the flight controller's, not a camera's or another GCS's
             if not channel.link_was_up:
                 channel.link_was_up = True
-                log.info("vehicle %r heard (system %d)", channel.name, source_system)
+                log.info("vehicle %r heard%s (system %d)", channel.name,
+                         " again" if channel.counters.link_losses else "", source_system)
         self._publish(channel, name, payload)
 
     def _check_silence(self, now: float) -> None:
         with self._lock:
             for channel in self._channels.values():
                 last = channel.counters.last_heard
-                if channel.link_was_up and last is not None and now - last > LINK_TIMEOUT_S:
+                if channel.link_was_up and last is not None and now - last >= LINK_TIMEOUT_S:
                     channel.link_was_up = False
                     channel.counters.link_losses += 1
                     log.warning("vehicle %r silent for %.1f s; still sending heartbeats", channel.name,

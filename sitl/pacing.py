@@ -11,12 +11,14 @@ to the previous one.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 _BIN_S = 10e-6  # lateness histogram resolution
 _BINS = 2000  # 0 .. 20 ms, plus one overflow bin
+_DRIFT_WINDOW = 250  # frames: one second at 250 Hz
 
 
 @dataclass
@@ -27,9 +29,31 @@ class PacingStats:
     paced_frames: int = 0  # frames that had a wall-clock deadline
     late_frames: int = 0
     worst_lateness_s: float = 0.0
+    worst_at_frame: int = 0  # which frame (count since the start) was the latest
     rebases: int = 0
-    worst_drift_s: float = 0.0  # largest |simulated - wall * speed| since the last rebase
+    worst_offset_s: float = 0.0  # largest |simulated - wall x speed| of a frame since the last rebase
     histogram: np.ndarray = field(default_factory=lambda: np.zeros(_BINS + 1, dtype=np.int64))
+    # Drift: how the mean offset (simulated - wall x speed) of the last second of paced frames differs
+    # from that of the first second (since the last rebase). A single late frame does not move it.
+    _first: list = field(default_factory=list)
+    _last: deque = field(default_factory=lambda: deque(maxlen=_DRIFT_WINDOW))
+
+    def add_offset(self, offset: float) -> None:
+        if len(self._first) < _DRIFT_WINDOW:
+            self._first.append(offset)
+        self._last.append(offset)
+        if abs(offset) > self.worst_offset_s:
+            self.worst_offset_s = abs(offset)
+
+    def restart_drift(self) -> None:
+        self._first.clear()
+        self._last.clear()
+
+    @property
+    def drift_s(self) -> float:
+        if not self._first:
+            return 0.0
+        return sum(self._last) / len(self._last) - sum(self._first) / len(self._first)
 
     def lateness_percentile(self, q: float) -> float:
         """Lateness (s) below which a fraction q of paced frames were sent (bin resolution 10 us)."""
@@ -46,10 +70,12 @@ class PacingStats:
             "paced_frames": self.paced_frames,
             "late_frames": self.late_frames,
             "worst_lateness_ms": self.worst_lateness_s * 1e3,
+            "worst_at_frame": self.worst_at_frame,
             "lateness_p50_ms": self.lateness_percentile(0.5) * 1e3 if self.paced_frames else 0.0,
             "lateness_p99_ms": self.lateness_percentile(0.99) * 1e3 if self.paced_frames else 0.0,
             "lateness_p999_ms": self.lateness_percentile(0.999) * 1e3 if self.paced_frames else 0.0,
-            "worst_drift_ms": self.worst_drift_s * 1e3,
+            "drift_ms": self.drift_s * 1e3,
+            "worst_offset_ms": self.worst_offset_s * 1e3,
             "rebases": self.rebases,
         }
 
@@ -95,11 +121,11 @@ class Pacer:
                 stats.late_frames += 1
             if lateness > stats.worst_lateness_s:
                 stats.worst_lateness_s = lateness
-            drift = abs(self._count * self.period_s - (now - self._base) * self.speed)
-            if drift > stats.worst_drift_s:
-                stats.worst_drift_s = drift
+                stats.worst_at_frame = stats.frames
+            stats.add_offset(self._count * self.period_s - (now - self._base) * self.speed)
         if lateness > self.rebase_after_s:
             self.stats.rebases += 1
+            self.stats.restart_drift()
             self.restart(now)
         return lateness
 

@@ -150,9 +150,9 @@ class SimulationServer:
         self._stop = threading.Event()
         self._rtf_mark = (0.0, 0)
         self.real_time_factor = 0.0
-        self._started_wall = 0.0
         self._first_frame_wall: float | None = None
         self._first_frame_us = 0
+        self._first_frame_cpu = 0.0
         self._last_status_log = 0.0
         self._last_idle_publish = 0.0
         self._running_json = "{}"
@@ -239,7 +239,6 @@ class SimulationServer:
         if self.link is None:
             self.open()
         self._raise_priority()
-        self._started_wall = time.perf_counter()
         self._update_running_json()
         end_us = None if duration_s is None else round(duration_s * 1e6)
         try:
@@ -554,6 +553,7 @@ class SimulationServer:
         self.last_frame_wall = now
         if self._first_frame_wall is None:
             self._first_frame_wall, self._first_frame_us = now, t_us - self.frame_us
+            self._first_frame_cpu = time.process_time()
             self._rtf_mark = (now, t_us)
         if t_us >= self.next_truth_us:
             self.next_truth_us = _next_due(self.next_truth_us, self.truth_interval_us, t_us)
@@ -610,7 +610,7 @@ class SimulationServer:
             "autopilot_heartbeats": self.autopilot_heartbeats,
             "dropped_frames": link.dropped_messages,
             "refused_connections": link.refused_connections,
-            "issues": dict(link.decoder.issues),
+            "issues": link.issues,
             "stalled": self.stalled,
         }
         gps_out = self.gps.in_outage(self.time_us * 1e-6)
@@ -820,10 +820,14 @@ class SimulationServer:
             "simulation_time_s": self.time_us * 1e-6,
             "real_time_factor_overall": real_time_factor(sim, wall),
             "wall_time_s": wall,
+            # CPU seconds of this process (all threads, user + system) since the first frame: what the
+            # server costs, independent of what else runs on the machine.
+            "cpu_time_s": time.process_time() - self._first_frame_cpu if self._first_frame_wall else 0.0,
+            "frames": self.pacer.stats.frames,
             "pacing": self.pacer.stats.as_dict(),
             "actuator_messages": self.actuator_messages,
             "stale_answers": self.gate.stale_answers,
-            "link_issues": dict(self.link.decoder.issues) if self.link else {},
+            "link_issues": self.link.issues if self.link else {},
             "connections": self.link.connections if self.link else 0,
             "diverged": self.diverged_message or None,
         }
@@ -842,7 +846,7 @@ class SimulationServer:
             stats.frames,
             stats.late_frames,
             stats.worst_lateness_s * 1e3,
-            dict(self.link.decoder.issues),
+            self.link.issues,
         )
 
     def _final_report(self) -> None:

@@ -125,13 +125,20 @@ def _next(samples: queue.Queue, until: float | None) -> tuple[float, str, bytes]
             continue
 
 
-def _stop_on_sigterm() -> None:
+@contextmanager
+def _sigterm_as_ctrl_c() -> Iterator[None]:
     """SIGTERM ends a tool as Ctrl-C does, so launchers can stop it cleanly (session closed, file flushed)."""
     def interrupt(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, interrupt)
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _deadline(duration: float | None) -> float | None:
@@ -429,9 +436,9 @@ def main(argv: list[str] | None = None) -> int:
         value = getattr(args, name, None)
         if value is not None and value <= 0:
             raise SystemExit(f"error: --{name} must be > 0")
-    _stop_on_sigterm()
     try:
-        return args.func(args, sys.stdout)
+        with _sigterm_as_ctrl_c():
+            return args.func(args, sys.stdout)
     except KeyboardInterrupt:
         return 0
     except BrokenPipeError:  # `tethersim telemetry echo ... | head`

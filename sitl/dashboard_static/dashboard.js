@@ -55,10 +55,8 @@ function addFrame(f) {
     while (drop < b.x.length && b.x[drop] < cutoff) drop++;
     if (drop) { b.x.splice(0, drop); b.ys.forEach(y => y.splice(0, drop)); }
   }
-  if (Array.isArray(f.position)) {
-    state.trail.push(f.position);
-    if (state.trail.length > WINDOW_S * 20) state.trail.shift();
-  }
+  if (Array.isArray(f.position)) state.trail.push([x, f.position]);
+  while (state.trail.length && state.trail[0][0] < x - WINDOW_S * 1000) state.trail.shift();
 }
 
 function setText(id, text, cls) {
@@ -140,7 +138,7 @@ function draw3d(f) {
     traces.push({type: "scatter3d", mode: "markers", name: "anchor", x: [a[0]], y: [a[1]], z: [a[2]],
                  marker: {size: 5, symbol: "square", color: "#7f8c8d"}});
   }
-  const trail = state.trail.map(enu);
+  const trail = state.trail.map(([, p]) => enu(p));
   const markers = traces.slice(1).flatMap(t => t.x.map((x, i) => [x, t.y[i], t.z[i]]));
   const scene = cubeAround([...nodes, ...trail, ...markers]);
   traces.push({type: "scatter3d", mode: "lines", name: "track (60 s)", x: trail.map(p => p[0]),

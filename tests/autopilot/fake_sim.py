@@ -30,8 +30,11 @@ class FakeSimulator(threading.Thread):
         self.port = self.server.getsockname()[1]
         self.loop = Physics(**loop_kwargs)
         self.lockstep_timeout = lockstep_timeout
-        self.actuators: list = []  # (sensor time_usec sent, message)
+        self.actuators: list = []  # every HIL_ACTUATOR_CONTROLS received, in order
+        self.sent_times: list[int] = []  # time_usec of every HIL_SENSOR sent
+        self.lockstep_since = -1  # time_usec of the first frame answered with the lockstep flag
         self.sensor_frames = 0
+        self.drop_requested = threading.Event()
         self.connections = 0
         self.stopping = threading.Event()
         self.lock = threading.Lock()
@@ -101,16 +104,26 @@ class FakeSimulator(threading.Thread):
         ).pack(mav)
         return out
 
+    def drop(self) -> None:
+        """Close the current connection and start time over, as a restarted server would."""
+        self.drop_requested.set()
+
     def _serve(self, conn: socket.socket) -> None:
         mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=51)
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
         lockstep = False
         while not self.stopping.is_set():
+            if self.drop_requested.is_set():
+                self.drop_requested.clear()
+                self.loop.time_usec = 1_000_000
+                return
             sent_time = self.loop.time_usec
             conn.sendall(self._frame(mav))
+            with self.lock:
+                self.sent_times.append(sent_time)
             self.sensor_frames += 1
-            got = None
+            got = None  # the answer to this frame; a late answer to an earlier one is recorded only
             deadline = time.monotonic() + (self.lockstep_timeout if lockstep else 0.004)
             while got is None and time.monotonic() < deadline:
                 try:
@@ -123,11 +136,13 @@ class FakeSimulator(threading.Thread):
                 for m in parser.parse_buffer(data) or []:
                     if m.get_type() == "HIL_ACTUATOR_CONTROLS":
                         with self.lock:
-                            self.actuators.append((sent_time, m))
-                        got = m
+                            self.actuators.append(m)
+                        if m.time_usec == sent_time:
+                            got = m
             if got is None and lockstep:
                 return  # a silent lockstep autopilot is a fault
             if got is not None:
-                lockstep = lockstep or bool(got.flags & 1)
+                if not lockstep and got.flags & 1:
+                    lockstep, self.lockstep_since = True, sent_time
                 self.loop.commands = np.array(got.controls[:4]) if got.mode & 128 else np.zeros(4)
             self.loop.advance(self.loop.commands)

@@ -79,3 +79,16 @@ def test_every_parameter_is_documented():
     doc = (Path(__file__).resolve().parents[2] / "docs" / "autopilot.md").read_text()
     missing = [s.name for s in SPECS if f"| `{s.name}` |" not in doc]
     assert not missing
+
+
+def test_the_autopilot_imports_nothing_of_the_simulator():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, autopilot_bridge.main; "
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('sitl', 'vehicle_model', 'scenarios')]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stdout + result.stderr

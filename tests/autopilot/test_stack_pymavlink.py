@@ -260,7 +260,7 @@ def test_gcs_heartbeat_loss_returns_home_and_lands(stack):
     gcs.connect()
     lat0, lon0, alt0 = home_of(gcs)
     assert gcs.set_param("NAV_DLL_ACT", 2, int32=True).param_value != 0.0  # RTL
-    assert gcs.set_param("COM_DL_LOSS_T", 1.0).param_value == pytest.approx(1.0)
+    assert gcs.set_param("COM_DL_LOSS_T", 3.0).param_value == pytest.approx(3.0)
     gcs.take_off(alt0 + 3.0)
     lat, lon, _ = geo.to_geodetic(3.0, 0.0, 0.0, lat0, lon0, alt0)
     ack = gcs.command_int(

@@ -43,36 +43,32 @@ def test_one_actuator_message_per_sensor_frame_and_reconnect(tmp_path):
     try:
         gcs.connect()
         with sim.lock:
-            disarmed = list(sim.actuators)
-        assert len(disarmed) > 100
-        # Exactly one answer per frame, stamped with that frame's time, lockstep flag set.
-        times = [t for t, _ in disarmed]
-        assert len(set(times)) == len(times)
-        assert all(m.time_usec == t for t, m in disarmed)
-        assert all(m.flags & 1 for _, m in disarmed)
-        assert all(m.mode == 0 and not any(m.controls) for _, m in disarmed)
+            answers, sent = list(sim.actuators), list(sim.sent_times)
+        assert len(answers) > 100 and sim.lockstep_since > 0
+        # Every answer is stamped with a frame that was sent, no frame is answered twice, and once
+        # in lockstep every frame is answered (the last may still be in flight).
+        stamps = [m.time_usec for m in answers]
+        assert len(set(stamps)) == len(stamps) and set(stamps) <= set(sent)
+        in_lockstep = [t for t in sent if t >= sim.lockstep_since]
+        assert len(set(in_lockstep) - set(stamps)) <= 1
+        assert all(m.flags & 1 for m in answers)
+        assert all(m.mode == 0 and not any(m.controls) for m in answers)  # disarmed: motors off
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
+        armed = []
+        while len(armed) <= 50 and time.monotonic() < deadline:
             with sim.lock:
-                armed = [m for _, m in sim.actuators if m.mode & 128]
-            if len(armed) > 50:
-                break
+                armed = [m for m in sim.actuators if m.mode & 128]
             time.sleep(0.05)
+        assert len(armed) > 50
         assert all(m.mode == 1 | 128 for m in armed)
         assert all(0.0 < m.controls[0] <= 1.0 and m.controls[4] == 0.0 for m in armed)  # idle spin, 4 motors
-        frames_before = sim.sensor_frames
-        with sim.lock:
-            answered = len(sim.actuators)
-        assert frames_before - answered <= 1  # lockstep: the server never ran ahead
-        # Server restart: drop the connection; the autopilot reconnects and disarms (time restarted).
-        sim.loop.time_usec = 1_000_000
+        # Server restart: the connection drops and time starts over; the autopilot reconnects, disarmed.
         connections = sim.connections
-        sim.lockstep_timeout = 0.01  # the fake server treats the next short silence as a fault and drops
+        sim.drop()
         deadline = time.monotonic() + 15
         while sim.connections == connections and time.monotonic() < deadline:
             time.sleep(0.05)
-        sim.lockstep_timeout = 2.0
         assert sim.connections > connections
         gcs.wait_disarmed(10.0)
     finally:

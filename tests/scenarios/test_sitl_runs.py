@@ -79,6 +79,31 @@ def test_same_seed_same_time_series_in_lockstep(two_hovers) -> None:
     a = (first / "timeseries.csv").read_bytes()
     b = (second / "timeseries.csv").read_bytes()
     assert len(a.splitlines()) > 30 * 100  # the 30 s hold alone is 3000 rows at >= 100 Hz
-    assert a == b
+    sitl = [json.loads((d / "summary.json").read_text())["sitl"] for d in (first, second)]
+    assert a == b, (
+        _first_difference(a, b),
+        [
+            {
+                k: s[k]
+                for k in (
+                    "missing_truth_frames",
+                    "missing_truth_times_us",
+                    "missing_estimates",
+                    "keepalive_heartbeats",
+                )
+            }
+            for s in sitl
+        ],
+    )
     modes = {line.rsplit(b",", 1)[1] for line in a.splitlines()[1:]}
     assert {b"TAKEOFF", b"HOLD", b"LAND"} <= modes
+
+
+def _first_difference(a: bytes, b: bytes) -> str:
+    rows_a, rows_b = a.decode().splitlines(), b.decode().splitlines()
+    header = rows_a[0].split(",")
+    for i, (x, y) in enumerate(zip(rows_a, rows_b, strict=False)):
+        if x != y:
+            cells = [(h, u, v) for h, u, v in zip(header, x.split(","), y.split(","), strict=False) if u != v]
+            return f"rows {len(rows_a)} vs {len(rows_b)}; first difference at row {i}: {cells[:6]}"
+    return f"rows {len(rows_a)} vs {len(rows_b)}"

@@ -235,3 +235,17 @@ def test_wind_key_defaults_the_kind():
     assert faults.parse(json.dumps({"mean": [1, 0, 0]}), default_kind="wind") == faults.WindChange(
         (1.0, 0.0, 0.0)
     )
+
+
+def test_drift_ignores_a_single_late_frame_and_shows_accumulation():
+    steady = Pacer(0.004, 1.0, 0.001)
+    steady.restart(0.0)
+    for k in range(1, 1001):
+        steady.record(k * 0.004 + (0.010 if k == 500 else 0.0001))
+    assert abs(steady.stats.drift_s) < 1e-9 and steady.stats.worst_offset_s == pytest.approx(0.010)
+    falling_behind = Pacer(0.004, 1.0, 0.001)
+    falling_behind.restart(0.0)
+    for k in range(1, 1001):
+        falling_behind.record(k * 0.004 + k * 1e-5)  # 10 us more late every frame
+    # First second centred on frame 125, last on frame 875: 750 frames x 10 us = 7.5 ms behind.
+    assert falling_behind.stats.drift_s == pytest.approx(-0.0075, abs=1e-6)

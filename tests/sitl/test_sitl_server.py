@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import numpy as np
 import pytest
@@ -190,6 +191,17 @@ def test_killed_peer_garbage_and_nan_leave_the_server_serving(tmp_path):
         assert after_nan[-1].zacc == pytest.approx(-G, abs=0.01), (
             "NaN, inf and negative commands stop the motors"
         )
+
+        # One autopilot at a time: a second one is refused while the first talks...
+        intruder = FakeAutopilot(server.port)
+        lockstep_answers(ap, 5, [0.0] * 4)
+        assert intruder.next_sensor(timeout=1.0) is None and intruder.closed
+        # ...and replaces it once the first has been silent (hung) for more than 0.5 s.
+        time.sleep(0.8)
+        successor = FakeAutopilot(server.port)
+        assert successor.next_sensor() is not None
+        lockstep_answers(successor, 10, [0.0] * 4)
+        successor.close()
         ap.close()
         assert server.alive()
     finally:
@@ -198,7 +210,7 @@ def test_killed_peer_garbage_and_nan_leave_the_server_serving(tmp_path):
     issues = summary["link_issues"]
     assert issues["malformed_bytes"] > 0 and issues["bad_crc"] >= 1 and issues["unknown_message"] >= 1
     assert issues["nan_actuator"] >= 4 + 2 * 50 and issues["out_of_range_actuator"] >= 2 * 50
-    assert summary["connections"] == 2
+    assert summary["connections"] == 3
     assert server.log.count("bad input from the autopilot (malformed_bytes") == 1, "each kind is logged once"
 
 

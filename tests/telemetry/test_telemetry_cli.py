@@ -85,7 +85,7 @@ def test_record_then_replay_with_original_timing(endpoint, tmp_path):
     assert result.returncode == 0, result.stderr
     everything = [json.loads(line) for line in path.read_text().splitlines()]
     assert all(set(r) == {"t", "key", "payload"} for r in everything)
-    assert f"tethersim/{VEHICLE}/mavlink/HEARTBEAT" in {r["key"] for r in everything}  # all keys by default
+    assert f"tethersim/{VEHICLE}/mavlink/ATTITUDE" in {r["key"] for r in everything}  # all keys by default
     rows = [r for r in everything if r["key"] == TRUTH]
     assert len(rows) > 100 and rows[0]["payload"]["schema"] == "tethersim.truth.state/1"
     times = [r["t"] for r in rows]
