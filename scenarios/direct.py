@@ -318,26 +318,13 @@ class DirectPilot:
             self.thrust_vector = np.zeros(3)
             self.attitude_setpoint = est.attitude.copy()
             return
-        v_sp = control.velocity_setpoint(
-            est.position,
-            sp.position,
-            sp.velocity,
-            g.pos_p,
-            sp.max_horizontal_speed,
-            sp.max_up_speed,
-            sp.max_down_speed,
-        )
-        ext = np.zeros(3)
-        if self.params.get_int("TET_FF_EN") == 1 and self.observer.out.valid:
-            ext = self.observer.out.force_ned.copy()
-        elif self.params.get_int("MPC_USE_HTE") == 1:
-            ext[2] = self.observer.out.weight_offset
-        F = control.thrust_vector(est.velocity, v_sp, self.integral, ext, g)
-        F_c = control.constrain_thrust(F, g.thrust_min, g.thrust_max, g.tilt_max)
-        saturated = bool(np.linalg.norm(F - F_c) > 1e-6)
-        self.integral = control.update_integral(self.integral, est.velocity, v_sp, dt, g, saturated)
-        self.thrust_vector = F_c
-        self.attitude_setpoint = control.attitude_from_thrust(F_c, sp.yaw)
+        ext = control.feedforward_force(self.observer.out, self.params.get_int("MPC_USE_HTE") == 1,
+                                        self.params.get_int("TET_FF_EN") == 1)
+        out = control.position_control(est.position, est.velocity, est.attitude, sp, self.integral, ext,
+                                       dt, g)
+        self.integral = out.integral
+        self.thrust_vector = out.thrust_vector
+        self.attitude_setpoint = out.attitude_setpoint
 
     def attitude_step(self, dt: float, est: Truth) -> np.ndarray:
         """Every sensor frame: attitude PD, mixer, then the tether (hover thrust) observer."""

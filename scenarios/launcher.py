@@ -82,7 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--zenoh", default="tcp/127.0.0.1:7447", help="Zenoh endpoint the physics server listens on"
     )
-    ap.add_argument("--no-zenoh", action="store_true", help="no Zenoh: no truth, no MAVLink mirror")
+    ap.add_argument("--no-zenoh", action="store_true", help="no Zenoh: no truth, no mirror, no dashboard")
+    ap.add_argument("--config", help="physics server configuration (TOML; tethersim sim --print-config)")
+    ap.add_argument("--vehicle", default="drone1", help="vehicle name in the Zenoh keys (default drone1)")
+    ap.add_argument("--dashboard-port", type=int, default=8050, help="HTTP port of the live dashboard")
+    ap.add_argument("--no-dashboard", action="store_true", help="do not start the web dashboard")
     ap.add_argument("--seed", type=int, default=0, help="seed of the simulation's random sources")
     ap.add_argument(
         "--duration", type=float, default=0.0, help="stop everything after this many wall seconds"
@@ -105,6 +109,7 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         str(args.seed),
     ]
     sim += ["--no-zenoh"] if args.no_zenoh else ["--zenoh-listen", args.zenoh]
+    sim += ["--vehicle", args.vehicle] + (["--config", args.config] if args.config else [])
     autopilot = [
         *python,
         "autopilot",
@@ -135,11 +140,25 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
                     "--connect",
                     args.zenoh,
                     "--vehicle",
-                    "drone1",
+                    args.vehicle,
                 ],
             )
         )
+        if dashboard_available(args):
+            children.append(
+                ("dashboard", [*python, "dashboard", "--port", str(args.dashboard_port), "--connect",
+                               args.zenoh, "--vehicle", args.vehicle, "--log-level", "WARNING"])
+            )
     return children
+
+
+def dashboard_available(args: argparse.Namespace) -> bool:
+    """The dashboard is an optional extra (`pip install tethersim[dashboard]`): start it when installed."""
+    if args.no_zenoh or args.no_dashboard:
+        return False
+    import importlib.util
+
+    return importlib.util.find_spec("aiohttp") is not None and importlib.util.find_spec("plotly") is not None
 
 
 def connection_help(args: argparse.Namespace) -> str:
@@ -151,6 +170,10 @@ def connection_help(args: argparse.Namespace) -> str:
     ]
     if not args.no_zenoh:
         lines.append(f"  Zenoh          : {args.zenoh}   (tethersim telemetry list --connect {args.zenoh})")
+    if dashboard_available(args):
+        lines.append(f"  Dashboard      : http://127.0.0.1:{args.dashboard_port}")
+    elif not args.no_zenoh and not args.no_dashboard:
+        lines.append("  Dashboard      : not installed (pip install 'tethersim[dashboard]', or make run)")
     lines.append("Ctrl-C stops everything.")
     return "\n".join(lines)
 

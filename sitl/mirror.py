@@ -1,8 +1,9 @@
 """The MAVLink-to-Zenoh mirror: a ground-station client that republishes what the vehicle streams.
 
-It sits outside the autopilot on purpose: it talks to the vehicle only as a ground station does
-(a GCS HEARTBEAT at 1 Hz so the vehicle streams to it), so the same mirror works in front of real
-flight hardware on a radio or serial link. Each received message goes to
+It sits outside the autopilot on purpose: it talks to the vehicle only over MAVLink (a HEARTBEAT at
+1 Hz, as an onboard computer rather than a GCS, so the vehicle streams to it without the mirror
+counting as a ground station), so the same mirror works in front of real flight hardware on a radio
+or serial link. Each received message goes to
 `tethersim/<vehicle>/mavlink/<MESSAGE_NAME>`; `tethersim/<vehicle>/status` answers with the link's
 health and the physics server's pacing (heard from `truth/state`).
 
@@ -33,10 +34,12 @@ from sitl.zenoh_link import truth_key
 
 log = logging.getLogger("sitl.mirror")
 
-MAV_TYPE_GCS = 6
+# The mirror announces itself as an onboard computer, not a GCS: the vehicle streams to any peer it
+# hears, and a GCS-type heartbeat would keep the autopilot's datalink-loss failsafe from ever firing.
+MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
-MAV_COMP_ID_MISSIONPLANNER = 190
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
 RECONNECT_S = 1.0  # between attempts to open a link that cannot be opened (tcp refused, serial absent)
 
 
@@ -48,8 +51,8 @@ class MirrorOptions:
     vehicle: str | None = None  # the <vehicle> of the keys; None: the MAVLink system id of each source
     system_id: int | None = None  # mirror only this source system (None: every system but our own)
     heartbeat_hz: float = 1.0
-    gcs_system_id: int = 255
-    gcs_component_id: int = MAV_COMP_ID_MISSIONPLANNER
+    own_system_id: int = 255
+    own_component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER
     baud: int = 57600  # serial links only
 
 
@@ -157,8 +160,8 @@ class Mirror:
         self._next_open = now + RECONNECT_S
         try:
             self.connection = mavutil.mavlink_connection(
-                self.options.mavlink, baud=self.options.baud, source_system=self.options.gcs_system_id,
-                source_component=self.options.gcs_component_id, dialect="common", autoreconnect=True,
+                self.options.mavlink, baud=self.options.baud, source_system=self.options.own_system_id,
+                source_component=self.options.own_component_id, dialect="common", autoreconnect=True,
                 robust_parsing=True)
             log.info("MAVLink link open: %s", self.options.mavlink)
         except Exception as exc:  # tcp refused, serial port absent: try again shortly
@@ -170,7 +173,8 @@ class Mirror:
             return
         self._next_heartbeat = now + 1.0 / self.options.heartbeat_hz
         try:
-            self.connection.mav.heartbeat_send(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
+            self.connection.mav.heartbeat_send(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0,
+                                               MAV_STATE_ACTIVE)
         except OSError as exc:  # nobody listening yet; the vehicle will hear the next one
             log.debug("heartbeat not sent: %s", exc)
             return
@@ -190,7 +194,7 @@ class Mirror:
                     channel.counters.bad_data += 1
             return
         source_system, source_component = msg.get_srcSystem(), msg.get_srcComponent()
-        if source_system == self.options.gcs_system_id and source_component == self.options.gcs_component_id:
+        if source_system == self.options.own_system_id and source_component == self.options.own_component_id:
             return  # our own heartbeat echoed by a broadcast or router link
         if self.options.system_id is not None and source_system != self.options.system_id:
             return

@@ -122,9 +122,7 @@ def initial_state(model: TetheredMulticopter, config: SimConfig) -> State:
     yaw = math.radians(start.yaw_deg)
     if config.tether.layout == "hanging":
         s = initial.hanging(model, np.array([start.north_m, start.east_m, -start.altitude_m]))
-    elif model.tether.anchor is not None:
-        s = landed_to_anchor(model, (start.north_m, start.east_m))
-    else:
+    else:  # on the gear; an anchored tether is laid in a loop that ends on the winch
         s = initial.landed(model, (start.north_m, start.east_m))
     if yaw != 0.0:
         s.attitude = rotation_from_euler(0.0, 0.0, yaw)
@@ -144,66 +142,6 @@ def settle(model: TetheredMulticopter, state: State, dt: float, seconds: float =
     for _ in range(round(seconds / dt)):
         s = model.step(s, dt, 0.0, moment)
     return State(s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates, 0.0)
-
-
-def _ring_radius(chords: np.ndarray, gap: float) -> float:
-    """Radius of the circle on which `chords` and the closing chord `gap` make a closed polygon that
-    goes the long way round (the tether loops out and comes back to the anchor)."""
-
-    def excess(radius: float) -> float:
-        angles = 2.0 * np.arcsin(np.minimum(chords / (2.0 * radius), 1.0))
-        return float(np.sum(angles)) + 2.0 * math.asin(min(gap / (2.0 * radius), 1.0)) - 2.0 * math.pi
-
-    low = max(float(np.max(chords)), gap) / 2.0
-    high = float(np.sum(chords) + gap)  # excess(high) < 0: the polygon fits comfortably
-    if excess(low) < 0.0:
-        raise ValueError("tether too short to loop from the vehicle to the anchor on the ground")
-    for _ in range(200):
-        mid = 0.5 * (low + high)
-        if excess(mid) > 0.0:
-            low = mid
-        else:
-            high = mid
-    return 0.5 * (low + high)
-
-
-def landed_to_anchor(model: TetheredMulticopter, position_ne: tuple[float, float]) -> State:
-    """Vehicle landed at `position_ne`; the tether laid flat in a loop whose far end is at the anchor.
-
-    A field tether lies on the ground between the drone and its winch. The links are laid as a
-    polygon inscribed in one circle through the vehicle and the anchor, so every joint bends by the
-    same small angle (about 20 degrees for 20 links) and the last node sits exactly on the anchor:
-    nothing is stretched or sprung at t = 0. The first link drops from the centre of mass to the ground.
-    """
-    tether = model.tether
-    height = model.vehicle.gear_height
-    lengths = np.asarray(tether.link_length, dtype=float)
-    start = np.array(position_ne, dtype=float)
-    anchor = np.asarray(tether.anchor[:2], dtype=float)
-    drop = min(height, 0.9 * lengths[0])
-    chords = lengths.copy()
-    chords[0] = math.sqrt(lengths[0] ** 2 - drop**2)
-    gap = float(np.linalg.norm(anchor - start))
-    if gap < 1e-6:
-        raise ValueError("the anchor is under the vehicle: move start or tether.anchor apart")
-    radius = _ring_radius(chords, gap)
-    along = (anchor - start) / gap
-    left = np.array([-along[1], along[0]])
-    centre = start + along * gap / 2.0 + left * math.sqrt(max(radius**2 - gap**2 / 4.0, 0.0))
-    angle = math.atan2(start[1] - centre[1], start[0] - centre[0])
-    to_anchor = math.atan2(anchor[1] - centre[1], anchor[0] - centre[0])
-    short_way = (to_anchor - angle + math.pi) % (2.0 * math.pi) - math.pi
-    turn = -math.copysign(1.0, short_way)  # walk the long way round
-    vertices = [start]
-    for chord in chords:
-        angle += turn * 2.0 * math.asin(min(chord / (2.0 * radius), 1.0))
-        vertices.append(centre + radius * np.array([math.cos(angle), math.sin(angle)]))
-    directions = np.zeros((len(chords), 3))
-    for i in range(len(chords)):
-        directions[i, :2] = vertices[i + 1] - vertices[i]
-    directions[0, 2] = drop
-    # The last node goes exactly onto the anchor; round-off of the walk is below a micrometre.
-    return initial.with_links(np.array([start[0], start[1], -height]), directions)
 
 
 # ------------------------------------------------------------------------------------------ fault changes

@@ -70,14 +70,17 @@ class TruthChannel:
             congestion_control=zenoh.CongestionControl.DROP,
         )
         self._config_json = config_json
-        self._queryable = session.declare_queryable(truth_key(vehicle, "config"), self._answer_config)
+        self._config_key = truth_key(vehicle, "config")
+        self._queryable = session.declare_queryable(self._config_key, self._answer_config)
 
     def publish(self, payload: str) -> None:
         self._publisher.put(payload)
 
     def _answer_config(self, query: zenoh.Query) -> None:
         try:
-            query.reply(query.key_expr, self._config_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
+            # Reply on our own key, not the query's: a query on tethersim/*/truth/config must learn
+            # which vehicle answered.
+            query.reply(self._config_key, self._config_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
         except Exception as exc:  # a consumer that went away must not disturb the server
             log.warning("could not answer a config query: %s", exc)
 

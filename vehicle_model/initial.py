@@ -34,7 +34,7 @@ def horizontal(model: TetheredMulticopter, position: np.ndarray, heading: float 
 
 
 def landed(model: TetheredMulticopter, position_ne: np.ndarray = (0.0, 0.0),
-           toward: np.ndarray | None = None, clearance: float = 0.002) -> State:
+           toward: np.ndarray | None = None) -> State:
     """Vehicle resting level on its gear at `position_ne`; the tether laid flat on the ground.
 
     Seen from above, the tether is laid on one circular arc from the vehicle to the anchor (or the
@@ -54,7 +54,7 @@ def landed(model: TetheredMulticopter, position_ne: np.ndarray = (0.0, 0.0),
     if np.linalg.norm(heading) < 1e-9:
         heading = np.array([1.0, 0.0])
     heading = heading / np.linalg.norm(heading)
-    drop = min(height - clearance, lengths[0])
+    drop = min(height, 0.9 * lengths[0])  # nodes touch the ground without pressing on it
     flat = lengths.astype(float).copy()
     flat[0] = np.sqrt(max(lengths[0] ** 2 - drop**2, 0.0))  # the first link's ground projection
     if target is None:
@@ -76,6 +76,8 @@ def _arc_directions(start: np.ndarray, end: np.ndarray, lengths: np.ndarray) -> 
     chord = end - start
     distance = float(np.linalg.norm(chord))
     total = float(np.sum(lengths))
+    if distance < 1e-6:
+        raise ValueError("the anchor is under the vehicle: the tether cannot be laid between them")
     if distance >= total:
         raise ValueError(f"the tether ({total:.2f} m on the ground) cannot reach the anchor "
                          f"{distance:.2f} m away")

@@ -91,6 +91,8 @@ class Rotors:
 
     def __post_init__(self) -> None:
         self.speeds = np.zeros(self.frame.count)
+        self._lag_dt = math.nan  # the dt that _lag_alpha was computed for
+        self._lag_alpha = 0.0
         self._allocation = allocation_matrix(self.frame, self.params.torque_coefficient)
         self._health = np.ones(self.frame.count) if self.params.health is None \
             else np.array(self.params.health, dtype=float)
@@ -110,9 +112,12 @@ class Rotors:
 
         Commands outside 0..1 saturate; NaN is treated as 0 (a stopped motor).
         """
-        u = np.clip(np.nan_to_num(np.asarray(commands, dtype=float), nan=0.0), 0.0, 1.0)
-        alpha = 1.0 - math.exp(-dt / self.params.time_constant)
-        self.speeds = self.speeds + alpha * (u - self.speeds)
+        # fmax ignores NaN (fmax(nan, 0) = 0): two ufuncs instead of nan_to_num + clip, on the hot path.
+        u = np.minimum(np.fmax(np.asarray(commands, dtype=float), 0.0), 1.0)
+        if dt != self._lag_dt:
+            self._lag_dt = dt
+            self._lag_alpha = 1.0 - math.exp(-dt / self.params.time_constant)
+        self.speeds = self.speeds + self._lag_alpha * (u - self.speeds)
 
     def thrusts(self) -> np.ndarray:
         """Per-motor thrust (N)."""

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from sitl import config, truth, world
-from vehicle_model import Wind
+from vehicle_model import Wind, initial
 
 SCHEMA = json.loads(
     (Path(__file__).resolve().parents[2] / "sitl" / "schemas" / "truth_state.json").read_text()
@@ -33,7 +33,7 @@ def joint_angles(q: np.ndarray) -> np.ndarray:
 def test_tether_is_laid_on_the_ground_and_ends_at_the_winch():
     c = config.load()
     model = world.build_model(c)
-    laid = world.landed_to_anchor(model, (0.0, 0.0))
+    laid = initial.landed(model, (0.0, 0.0))
     nodes = model.node_positions(laid)
     assert np.linalg.norm(nodes[-1] - np.array(c.tether.anchor)) < 1e-6
     assert np.all(np.abs(nodes[1:, 2]) < 1e-9)  # every node on the ground

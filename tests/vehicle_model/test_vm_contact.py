@@ -90,7 +90,7 @@ def test_tether_on_the_ground_stays_there_and_friction_stops_it() -> None:
     model = TetheredMulticopter(VehicleParams(gear_friction=mu),
                                 TetherParams(links=6, node_mass=0.05, link_length=0.5, root_stiffness=0.0,
                                              ground_friction=mu), env)
-    s = initial.landed(model, clearance=0.0)
+    s = initial.landed(model)  # every node just touching the ground
     start = model.node_positions(s)
     v0 = 0.6
     s.velocity = [0.0, v0, 0.0]
