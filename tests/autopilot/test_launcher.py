@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.request
 
 import pytest
 from stack_procs import ROOT, free_port
@@ -31,6 +32,8 @@ def launch(*extra: str) -> subprocess.Popen:
         str(free_port()),
         "--status-interval",
         "0.2",
+        "--dashboard-port",
+        str(free_port(socket.SOCK_STREAM)),
         *extra,
     ]
     return subprocess.Popen(
@@ -73,6 +76,19 @@ def pids(lines: list[str]) -> dict[str, int]:
     }
 
 
+def dashboard_answers(address: str, timeout: float) -> bool:
+    """True once the printed dashboard address serves its page (HTTP 200)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with urllib.request.urlopen(address, timeout=2.0) as response:
+                if response.status == 200:
+                    return True
+        except OSError:
+            time.sleep(0.3)
+    return False
+
+
 def test_up_shows_status_and_ctrl_c_stops_every_child():
     zenoh = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     proc = launch("--zenoh", zenoh)
@@ -84,7 +100,9 @@ def test_up_shows_status_and_ctrl_c_stops_every_child():
             proc, r"sim\s+\d+\.\d s\s+x\d+\.\d real time\s+AUTO_LOITER\s+disarmed\s+alt\s+-?\d", 90, lines
         )
         children = pids(lines)
-        assert set(children) == {"physics server", "autopilot", "telemetry mirror"}
+        assert set(children) == {"physics server", "autopilot", "telemetry mirror", "dashboard"}
+        address = next(m.group(1) for line in lines if (m := re.search(r"Dashboard\s+: (http://\S+)", line)))
+        assert dashboard_answers(address, timeout=30.0), f"nothing serves the dashboard at {address}"
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
         assert proc.returncode == 0, out
