@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot_bridge.topics import NavState
+from scenarios.processes import die_with_parent
 
 STOP_TIMEOUT_S = 5.0
 MODE_NAMES = {state.value: state.name for state in NavState}  # (main, sub) -> AUTO_LOITER ...
@@ -197,7 +198,8 @@ class Launcher:
 
     def start(self) -> None:
         for name, argv in child_commands(self.args):
-            proc = subprocess.Popen(argv, start_new_session=True)  # Ctrl-C reaches us; we stop them in order
+            # Ctrl-C reaches us and we stop them in order; if we are killed outright, they follow.
+            proc = subprocess.Popen(argv, start_new_session=True, preexec_fn=die_with_parent)
             self.children.append((name, proc))
             print(f"started {name} (pid {proc.pid})", flush=True)
 

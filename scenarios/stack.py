@@ -21,6 +21,7 @@ from pathlib import Path
 import tomli_w
 
 from autopilot_bridge.params import ParamTable
+from scenarios.processes import die_with_parent
 from sitl import config as sim_config
 
 log = logging.getLogger("scenarios.stack")
@@ -117,8 +118,9 @@ class Stack:
         handle = open(self.dir / f"{name}.log", "ab")
         self._logs.append(handle)
         proc = subprocess.Popen(
-            argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
-        )  # a Ctrl-C reaches the runner, which stops them
+            argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
+            preexec_fn=die_with_parent,
+        )  # a Ctrl-C reaches the runner, which stops them; a killed runner takes them along
         self.processes.append((name, proc))
         log.info("started %s (pid %d): %s", name, proc.pid, " ".join(argv))
         return proc

@@ -129,3 +129,26 @@ def test_a_dying_child_is_reported_and_the_rest_stop():
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_killing_up_outright_takes_its_children_along():
+    """SIGKILL gives `up` no chance to stop anything: the children must still not outlive it."""
+    proc = launch("--no-zenoh")
+    lines: list[str] = []
+    try:
+        read_until(proc, r"AUTO_LOITER", 90, lines)
+        children = pids(lines)
+        assert set(children) == {"physics server", "autopilot"}
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and any(alive(pid) for pid in children.values()):
+            time.sleep(0.1)
+        assert not any(alive(pid) for pid in children.values())
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid in pids(lines).values():
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
