@@ -14,6 +14,7 @@ stopped for good, status still served).
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -209,6 +210,11 @@ class SimulationServer:
                 self._geodetic(s),
             )
         )
+        # Everything allocated so far (numba, zenoh, pymavlink, the configuration) lives for the whole
+        # run: move it out of the collector's reach, so a full collection never has to walk it
+        # mid-frame (a walk of that heap costs milliseconds, which is frame lateness at real time).
+        gc.collect()
+        gc.freeze()
 
     def close(self) -> None:
         for channel in (self.command_channel, self.truth_channel):
