@@ -23,6 +23,7 @@ from scenarios import conditions
 from scenarios.errors import ScenarioError
 from sitl import config as sim_config
 from sitl import faults
+from sitl.config import describe_value
 
 MODES = ("sitl", "direct")
 # Sections of the physics server's configuration a scenario may override, checked by sitl.config.
@@ -58,24 +59,12 @@ DEFAULT_TIMEOUT = 60.0  # s of simulation time for a step that waits for somethi
 
 
 # ------------------------------------------------------------------------------------------ value checks
-def _describe(value: Any) -> str:
-    kind = {
-        bool: "a boolean",
-        int: "an integer",
-        float: "a number",
-        str: "a string",
-        list: "an array",
-        dict: "a table",
-    }.get(type(value), type(value).__name__)
-    return kind if isinstance(value, (list, dict)) else f"{kind} ({value!r})"
-
-
 def number(
     value: Any, key: str, minimum: float | None = None, maximum: float | None = None, strict: bool = False
 ) -> float:
     """A finite number; `strict` makes the minimum exclusive."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(key, f"expected a number, got {_describe(value)}")
+        raise ScenarioError(key, f"expected a number, got {describe_value(value)}")
     value = float(value)
     if not math.isfinite(value):
         raise ScenarioError(key, f"expected a finite number, got {value!r}")
@@ -89,7 +78,7 @@ def number(
 
 def integer(value: Any, key: str, minimum: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ScenarioError(key, f"expected an integer, got {_describe(value)}")
+        raise ScenarioError(key, f"expected an integer, got {describe_value(value)}")
     if minimum is not None and value < minimum:
         raise ScenarioError(key, f"expected an integer >= {minimum}, got {value}")
     return value
@@ -97,38 +86,38 @@ def integer(value: Any, key: str, minimum: int | None = None) -> int:
 
 def boolean(value: Any, key: str) -> bool:
     if not isinstance(value, bool):
-        raise ScenarioError(key, f"expected true or false, got {_describe(value)}")
+        raise ScenarioError(key, f"expected true or false, got {describe_value(value)}")
     return value
 
 
 def string(value: Any, key: str) -> str:
     if not isinstance(value, str):
-        raise ScenarioError(key, f"expected a string, got {_describe(value)}")
+        raise ScenarioError(key, f"expected a string, got {describe_value(value)}")
     return value
 
 
 def choice(value: Any, key: str, options: tuple[str, ...]) -> str:
     if not isinstance(value, str) or value not in options:
         hint = _suggest(value, options) if isinstance(value, str) else ""
-        raise ScenarioError(key, f"expected one of {list(options)}, got {_describe(value)}{hint}")
+        raise ScenarioError(key, f"expected one of {list(options)}, got {describe_value(value)}{hint}")
     return value
 
 
 def vector(value: Any, key: str, length: int = 3) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) != length:
-        raise ScenarioError(key, f"expected an array of {length} numbers, got {_describe(value)}")
+        raise ScenarioError(key, f"expected an array of {length} numbers, got {describe_value(value)}")
     return tuple(number(item, f"{key}[{i}]") for i, item in enumerate(value))
 
 
 def numbers(value: Any, key: str) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or not value:
-        raise ScenarioError(key, f"expected a non-empty array of numbers, got {_describe(value)}")
+        raise ScenarioError(key, f"expected a non-empty array of numbers, got {describe_value(value)}")
     return tuple(number(item, f"{key}[{i}]") for i, item in enumerate(value))
 
 
 def table(value: Any, key: str) -> dict[str, Any]:
     if not isinstance(value, Mapping):
-        raise ScenarioError(key, f"expected a table, got {_describe(value)}")
+        raise ScenarioError(key, f"expected a table, got {describe_value(value)}")
     return dict(value)
 
 
@@ -542,12 +531,12 @@ class Scenario:
         steps_raw = data.get("steps", [])
         if not isinstance(steps_raw, list):
             raise ScenarioError(
-                "steps", f"expected an array of tables ([[steps]]), got {_describe(steps_raw)}"
+                "steps", f"expected an array of tables ([[steps]]), got {describe_value(steps_raw)}"
             )
         criteria_raw = data.get("criteria", [])
         if not isinstance(criteria_raw, list):
             raise ScenarioError(
-                "criteria", f"expected an array of tables ([[criteria]]), got {_describe(criteria_raw)}"
+                "criteria", f"expected an array of tables ([[criteria]]), got {describe_value(criteria_raw)}"
             )
         return cls(
             name=string(data["name"], "name"),

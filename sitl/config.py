@@ -400,7 +400,7 @@ def from_dict(data: dict[str, Any], source: str = "<dict>") -> SimConfig:
 def _merge(base: Any, data: Any, prefix: str, source: str) -> Any:
     """A copy of dataclass `base` with the values of `data` (a TOML table) checked and put in."""
     if not isinstance(data, dict):
-        raise ConfigError(source, prefix.rstrip("."), f"expected a table, got {_describe(data)}")
+        raise ConfigError(source, prefix.rstrip("."), f"expected a table, got {describe_value(data)}")
     hints = typing.get_type_hints(type(base))
     known = {f.name: f for f in dataclasses.fields(base)}
     changes: dict[str, Any] = {}
@@ -421,26 +421,26 @@ def _coerce(kind: Any, value: Any, where: str, source: str) -> Any:
     origin = typing.get_origin(kind)
     if kind is bool:
         if not isinstance(value, bool):
-            raise ConfigError(source, where, f"expected true or false, got {_describe(value)}")
+            raise ConfigError(source, where, f"expected true or false, got {describe_value(value)}")
         return value
     if kind is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(source, where, f"expected an integer, got {_describe(value)}")
+            raise ConfigError(source, where, f"expected an integer, got {describe_value(value)}")
         return value
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(source, where, f"expected a number, got {_describe(value)}")
+            raise ConfigError(source, where, f"expected a number, got {describe_value(value)}")
         if not math.isfinite(value):
             raise ConfigError(source, where, f"expected a finite number, got {value!r}")
         return float(value)
     if kind is str:
         if not isinstance(value, str):
-            raise ConfigError(source, where, f"expected a string, got {_describe(value)}")
+            raise ConfigError(source, where, f"expected a string, got {describe_value(value)}")
         return value
     if origin is tuple:
         args = typing.get_args(kind)
         if not isinstance(value, list):
-            raise ConfigError(source, where, f"expected an array, got {_describe(value)}")
+            raise ConfigError(source, where, f"expected an array, got {describe_value(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(args[0], item, f"{where}[{i}]", source) for i, item in enumerate(value))
         if len(value) != len(args):
@@ -454,7 +454,8 @@ def _coerce(kind: Any, value: Any, where: str, source: str) -> Any:
     raise ConfigError(source, where, f"unsupported field type {kind!r}")  # pragma: no cover
 
 
-def _describe(value: Any) -> str:
+def describe_value(value: Any) -> str:
+    """How a TOML value reads in an error message: its kind, and the value itself when it is short."""
     name = {
         bool: "a boolean",
         int: "an integer",

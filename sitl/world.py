@@ -176,29 +176,11 @@ def snag(
         anchor_length=0.0,
     )
     new_model = TetheredMulticopter(model.vehicle, params, model.environment)
-    new_state = State(
-        state.position,
-        state.velocity,
-        state.attitude,
-        state.body_rates,
-        state.link_directions[:node],
-        state.link_rates[:node],
-        state.time,
-    )
-    return new_model, new_state
+    return new_model, state.with_tether(state.link_directions[:node], state.link_rates[:node])
 
 
 def detach(model: TetheredMulticopter, state: State) -> tuple[TetheredMulticopter, State]:
     """The tether breaks at the vehicle: continue with the vehicle alone."""
     params = dataclasses.replace(model.tether, links=0, node_mass=0.1, link_length=0.4, anchor=None)
     new_model = TetheredMulticopter(model.vehicle, params, model.environment)
-    new_state = State(
-        state.position,
-        state.velocity,
-        state.attitude,
-        state.body_rates,
-        np.zeros((0, 3)),
-        np.zeros((0, 3)),
-        state.time,
-    )
-    return new_model, new_state
+    return new_model, state.with_tether(np.zeros((0, 3)), np.zeros((0, 3)))

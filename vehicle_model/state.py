@@ -118,6 +118,11 @@ class State:
         n = self._links
         self._y[18 + 3 * n:] = _as_array("link_rates", value, (n, 3)).ravel()
 
+    def with_tether(self, link_directions: np.ndarray, link_rates: np.ndarray) -> State:
+        """The same vehicle state with another tether (a snag shortens it, a break removes it)."""
+        return State(self.position, self.velocity, self.attitude, self.body_rates, link_directions,
+                     link_rates, self.time)
+
     def copy(self) -> State:
         return State.from_flat(self._y.copy(), self._links, self.time)
 
