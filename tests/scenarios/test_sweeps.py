@@ -108,18 +108,21 @@ def test_an_interrupted_sweep_keeps_the_rows_already_finished(tmp_path: Path) ->
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the sweep finished before it could be interrupted"
-    # Ctrl-C, pressed again every half second until the sweep stops: once in a clean-clone run the
-    # first SIGINT went unanswered (not reproduced since); a second press is what a user would do.
-    stdout = stderr = ""
-    for _ in range(20):
-        proc.send_signal(signal.SIGINT)
-        try:
-            stdout, stderr = proc.communicate(timeout=0.5)
-            break
-        except subprocess.TimeoutExpired:
-            continue
-    else:
-        stdout, stderr = proc.communicate(timeout=60)
+    # Ctrl-C. Once in a clean-clone run the first SIGINT went unanswered and the sweep ran to the end
+    # (not reproduced since): press it again, as a user would, but only while rows keep coming;
+    # once the sweep has stopped running it is writing its summary and must be left to finish.
+    def finished_rows() -> int:
+        return len(results.read_text().splitlines()) - 1
+
+    proc.send_signal(signal.SIGINT)
+    seen = finished_rows()
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.5)
+        if proc.poll() is None and finished_rows() > seen:
+            proc.send_signal(signal.SIGINT)
+            seen = finished_rows()
+    stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
     rows = _rows(results)
     assert 1 <= len(rows) < 16
