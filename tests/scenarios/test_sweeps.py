@@ -133,7 +133,7 @@ def test_an_interrupted_sweep_keeps_the_rows_already_finished(tmp_path: Path) ->
 
 @pytest.mark.integration
 def test_sweep_runs_on_a_dask_cluster(tmp_path: Path) -> None:
-    distributed = pytest.importorskip("distributed")
+    import distributed  # the test extra installs it: a missing Dask is a failure, not a skip
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
     ) as cluster:
