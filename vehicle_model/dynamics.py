@@ -90,7 +90,7 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
     """Accelerations of the vehicle (accel row 0) and of every node, body angular acceleration, link
     angular accelerations and tensions, for the given state and inputs. Returns the fold indicator.
 
-    `work` is a dict-free bundle of scratch arrays, preallocated by the caller (see _Workspace).
+    `work` is the tuple of scratch arrays `make_work` allocates.
     """
     pos, vel, force, tau, shear, lower, diag, upper, rhs, polar, polar_rate, axis, body_moment, \
         root_moment, scratch = work
@@ -168,8 +168,8 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
 
 
 @njit(cache=True)
-def make_work(n, gear_count):
-    """Scratch arrays for `rates`, allocated once per model and reused by every step."""
+def make_work(n):
+    """Scratch arrays for `rates` (n links): allocated once per RK4 step, shared by its four stages."""
     return (np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n, 3)),
             np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
             np.zeros(n), np.zeros((n, 3)), np.zeros(3), np.zeros(3), np.zeros(3))
@@ -260,7 +260,7 @@ def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gea
     status, index = check_finite(r0, v0, R0, o0, Q0, W0)
     if status != OK:
         return y0.copy(), status, index
-    work = make_work(n, gear.shape[0])
+    work = make_work(n)
     accel = np.empty((n + 1, 3))
     tension = np.empty(n)
     k = np.empty(size)

@@ -49,7 +49,7 @@ class TetheredMulticopter:
         self._J = np.array(self.vehicle.inertia, dtype=float)
         self._J_inv = np.linalg.inv(self._J)
         self._gear = np.ascontiguousarray(self.vehicle.gear_points, dtype=float)
-        self._work = dynamics.make_work(n, len(self._gear))  # scratch for accelerations()
+        self._work = dynamics.make_work(n)  # scratch for accelerations()
         self._steady_wind = self.environment.wind.velocity(0.0) if self.environment.wind.is_steady else None
 
     # ----------------------------------------------------------------- packing for the kernels
