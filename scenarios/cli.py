@@ -14,8 +14,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("sitl.server_main:main", "run the physics server (PX4 simulator protocol on TCP 4560)"),
     "autopilot": ("autopilot_bridge.main:main", "run the PD autopilot (connects to the physics server)"),
     "up": ("scenarios.launcher:main", "start the whole stack: physics server, autopilot, telemetry"),
-    "telemetry": ("sitl.telemetry_cli:main", "list, echo, hz and record Zenoh telemetry"),
-    "dashboard": ("sitl.dashboard:main", "serve the live web dashboard fed by Zenoh"),
+    "telemetry": ("sitl.telemetry.cli:main", "list, echo, hz and record Zenoh telemetry"),
+    "dashboard": ("sitl.telemetry.dashboard:main", "serve the live web dashboard fed by Zenoh"),
     "scenario": ("scenarios.runner_cli:main", "run scripted scenarios and sweeps"),
 }
 

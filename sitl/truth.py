@@ -1,7 +1,7 @@
 """The ground-truth payload of `tethersim/<vehicle>/truth/state`: plain data from the simulation state.
 
 Pure: the server hands in a snapshot, this returns a dict (JSON-ready lists and numbers). The schema
-is `sitl/schemas/truth_state.json` and docs/telemetry.md; bump SCHEMA when a field changes meaning.
+is `sitl/telemetry/schemas/truth_state.json` and docs/telemetry.md; bump SCHEMA when a field changes meaning.
 """
 
 from __future__ import annotations
@@ -97,7 +97,7 @@ def state_payload(
     run: RunStatus,
     geodetic: tuple[float, float, float],
 ) -> dict:
-    """The truth/state message as a dict; see sitl/schemas/truth_state.json."""
+    """The truth/state message as a dict; see sitl/telemetry/schemas/truth_state.json."""
     s = snap.state
     roll, pitch, yaw = euler_from_rotation(s.attitude)
     nodes = model.node_positions(s)

@@ -15,7 +15,7 @@ from sitl import config, truth, world
 from vehicle_model import Wind, initial
 
 SCHEMA = json.loads(
-    (Path(__file__).resolve().parents[2] / "sitl" / "schemas" / "truth_state.json").read_text()
+    (Path(__file__).resolve().parents[2] / "sitl" / "telemetry" / "schemas" / "truth_state.json").read_text()
 )
 
 

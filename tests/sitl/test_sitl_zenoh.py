@@ -18,7 +18,7 @@ from sitl_helpers import REPO, FakeAutopilot, ServerProcess
 pytestmark = pytest.mark.integration
 
 SCHEMA = json.loads(
-    (Path(__file__).resolve().parents[2] / "sitl" / "schemas" / "truth_state.json").read_text()
+    (Path(__file__).resolve().parents[2] / "sitl" / "telemetry" / "schemas" / "truth_state.json").read_text()
 )
 
 

@@ -20,7 +20,7 @@ from sitl.zenoh_link import open_session
 
 ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
-SCHEMAS = ROOT / "sitl" / "schemas"
+SCHEMAS = ROOT / "sitl" / "telemetry" / "schemas"
 TETHERSIM = [sys.executable, "-m", "scenarios.cli"]
 FAKES = [sys.executable, str(HERE / "telemetry_fakes.py")]
 FAKE_VEHICLE = "fake1"  # the <vehicle> of the shared stand-in stack (conftest.fake_stack)

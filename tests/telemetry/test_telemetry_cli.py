@@ -12,7 +12,7 @@ import pytest
 import zenoh
 from telemetry_procs import FAKE_VEHICLE, ROOT, TETHERSIM, Collector, free_port, peer_session, wait_for
 
-from sitl import telemetry_cli
+from sitl.telemetry import cli as telemetry_cli
 
 pytestmark = pytest.mark.integration
 

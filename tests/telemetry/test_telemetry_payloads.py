@@ -15,11 +15,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from telemetry_procs import load_schema
 
 from sitl import config, truth, world
-from sitl.dashboard_frame import FrameBuilder, rotation_from_quaternion, setpoint_position
-from sitl.mavlink_json import SCHEMA, flight_mode_name, is_armed, json_value, message_payload
 from sitl.rates import RateMeter, RateTable
-from sitl.telemetry_record import RecordError, parse_line, record_line, rename_vehicle
-from sitl.telemetry_status import LinkCounters, TruthView, status_payload
+from sitl.telemetry.dashboard_frame import FrameBuilder, rotation_from_quaternion, setpoint_position
+from sitl.telemetry.mavlink_json import SCHEMA, flight_mode_name, is_armed, json_value, message_payload
+from sitl.telemetry.record import RecordError, parse_line, record_line, rename_vehicle
+from sitl.telemetry.status import LinkCounters, TruthView, status_payload
 
 MAV = mavlink.MAVLink(None, srcSystem=3, srcComponent=1)
 
@@ -205,3 +205,19 @@ def test_stale_samples_leave_gaps_instead_of_flat_lines(truth_payload):
     assert frame["truth_age"] == pytest.approx(1.5) and "altitude" not in frame and "nodes" not in frame
     assert frame["mode"] is None and frame["armed"] is None  # the autopilot's heartbeat is too old
     assert frame["attitude_estimate"] == [0.0, 0.0, 0.0] and frame["mavlink_age"] == pytest.approx(0.1)
+
+
+def test_the_telemetry_side_imports_nothing_of_the_physics():
+    """A dashboard or mirror machine needs neither the dynamics nor numba (docs/architecture.md)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, sitl.telemetry.cli, sitl.telemetry.dashboard, sitl.telemetry.mirror, "
+        "sitl.telemetry.record, sitl.telemetry.status; "
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('vehicle_model', 'numba', 'autopilot_bridge') "
+        "or m in ('sitl.server', 'sitl.world', 'sitl.sensors')]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stdout + result.stderr

@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from sitl.mavlink_json import flight_mode_name, is_armed
+from sitl.telemetry.mavlink_json import flight_mode_name, is_armed
 
 FRAME_SCHEMA = "tethersim.dashboard.frame/1"
 # POSITION_TARGET_LOCAL_NED type_mask bits that say "ignore x / y / z".

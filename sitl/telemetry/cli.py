@@ -25,7 +25,7 @@ import zenoh
 
 from sitl.config import ZenohConfig
 from sitl.rates import RateMeter, RateTable
-from sitl.telemetry_record import RecordError, decode_payload, parse_line, record_line, rename_vehicle
+from sitl.telemetry.record import RecordError, decode_payload, parse_line, record_line, rename_vehicle
 from sitl.zenoh_link import session_config
 
 log = logging.getLogger("sitl.telemetry")
@@ -341,7 +341,7 @@ def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
 
 # ---------------------------------------------------------------------------- mirror
 def cmd_mirror(args: argparse.Namespace, out: TextIO) -> int:
-    from sitl.mirror import Mirror, MirrorOptions  # pymavlink only for this subcommand
+    from sitl.telemetry.mirror import Mirror, MirrorOptions  # pymavlink only for this subcommand
 
     if args.heartbeat_hz <= 0:
         raise SystemExit("error: --heartbeat-hz must be > 0")

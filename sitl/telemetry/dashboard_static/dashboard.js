@@ -1,5 +1,5 @@
 "use strict";
-// The tethersim dashboard page. Frames (sitl/dashboard_frame.py) arrive on the /ws websocket; the
+// The tethersim dashboard page. Frames (sitl/telemetry/dashboard_frame.py) arrive on the /ws websocket; the
 // charts keep the last WINDOW_S seconds; the 3D view shows the latest tether shape (east, north, up).
 
 const WINDOW_S = 60;

@@ -1,7 +1,7 @@
 """The answer of the `tethersim/<vehicle>/status` queryable: which processes are up and how the links are.
 
 Pure: the mirror hands in what it has counted and the latest truth it has heard, this returns the
-JSON-ready dict (schema sitl/schemas/mavlink_mirror_status.json). "Up" is judged from what arrives,
+JSON-ready dict (schema sitl/telemetry/schemas/mavlink_mirror_status.json). "Up" is judged from what arrives,
 never from process tables, so the same answer is right when the vehicle is real hardware on a radio.
 """
 
@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from sitl.mavlink_json import STATUS_SCHEMA, flight_mode_name, is_armed
+from sitl.telemetry.mavlink_json import STATUS_SCHEMA, flight_mode_name, is_armed
 
 # A MAVLink link is up while something arrived within this many seconds (3 missed 1 Hz heartbeats).
 LINK_TIMEOUT_S = 3.0

@@ -2,7 +2,7 @@
 
 A small aiohttp server: one Zenoh session subscribes to `tethersim/*/truth/state` and
 `tethersim/*/mavlink/*`, a ticker turns the latest samples into one frame per vehicle at `--rate` Hz
-(sitl.dashboard_frame), and a websocket pushes the frames to a hand-written page that draws them
+(sitl.telemetry.dashboard_frame), and a websocket pushes the frames to a hand-written page that draws them
 with plotly.js (served from the `plotly` Python package: nothing is fetched from the internet).
 
 The Zenoh session outlives the stack it listens to: when the physics server or the mirror restart,
@@ -28,8 +28,8 @@ from pathlib import Path
 
 import zenoh
 
-from sitl.dashboard_frame import FrameBuilder
-from sitl.telemetry_cli import add_zenoh_arguments, open_from_args
+from sitl.telemetry.cli import add_zenoh_arguments, open_from_args
+from sitl.telemetry.dashboard_frame import FrameBuilder
 
 try:
     from aiohttp import WSMsgType, web
@@ -37,7 +37,7 @@ except ModuleNotFoundError as exc:  # the optional extra is missing
     raise SystemExit("tethersim dashboard needs the 'dashboard' extra: pip install 'tethersim[dashboard]' "
                      f"({exc})") from None
 
-log = logging.getLogger("sitl.dashboard")
+log = logging.getLogger("sitl.telemetry.dashboard")
 
 STATIC_DIR = Path(__file__).with_name("dashboard_static")
 WINDOW_S = 60.0

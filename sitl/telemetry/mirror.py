@@ -27,12 +27,12 @@ os.environ.setdefault("MAVLINK20", "1")  # the vehicle speaks MAVLink 2; must be
 import zenoh
 from pymavlink import mavutil
 
-from sitl.mavlink_json import mavlink_key, message_payload, status_key
 from sitl.rates import RateMeter, RateTable
-from sitl.telemetry_status import LINK_TIMEOUT_S, LinkCounters, TruthView, status_payload
+from sitl.telemetry.mavlink_json import mavlink_key, message_payload, status_key
+from sitl.telemetry.status import LINK_TIMEOUT_S, LinkCounters, TruthView, status_payload
 from sitl.zenoh_link import truth_key
 
-log = logging.getLogger("sitl.mirror")
+log = logging.getLogger("sitl.telemetry.mirror")
 
 # The mirror announces itself as an onboard computer, not a GCS: the vehicle streams to any peer it
 # hears, and a GCS-type heartbeat would keep the autopilot's datalink-loss failsafe from ever firing.

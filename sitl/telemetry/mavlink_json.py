@@ -2,7 +2,7 @@
 
 Pure: a decoded message's fields in, a JSON-ready dict out. The field names are those of the MAVLink
 definition (pymavlink's `to_dict()`), so anyone who knows MAVLink can read the payload without a
-tethersim-specific table; the schema is docs/telemetry.md and sitl/schemas/mavlink_*.json.
+tethersim-specific table; the schema is docs/telemetry.md and sitl/telemetry/schemas/mavlink_*.json.
 """
 
 from __future__ import annotations
