@@ -15,11 +15,13 @@ import sys
 import time
 from pathlib import Path
 
+from autopilot_bridge.face import PERSONALITIES, make_face
 from autopilot_bridge.flight_stack import FlightStack
 from autopilot_bridge.hil_link import HilLink
 from autopilot_bridge.mavlink_gcs import LinkState, MavlinkGcs
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.scheduler import RateDivider
+from autopilot_bridge.tcp_link import TcpServer
 from autopilot_bridge.topics import GpsSample, ImuSample
 from autopilot_bridge.udp_link import UdpLink
 
@@ -76,6 +78,18 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="where the API link sends (MAVSDK udpin://0.0.0.0:14540 listens there)",
     )
+    ap.add_argument(
+        "--personality",
+        choices=PERSONALITIES,
+        default="px4",
+        help="the MAVLink face: px4 (default) or ardupilot (ArduCopter modes, dialect, parameters, TCP)",
+    )
+    ap.add_argument(
+        "--tcp-port",
+        type=_port,
+        default=5760,
+        help="ardupilot personality: MAVLink TCP port on --bind, as SITL's SERIAL0 (default 5760; 0: any)",
+    )
     ap.add_argument("--params", type=Path, help="TOML file with a [params] table of NAME = value")
     ap.add_argument(
         "--param",
@@ -121,12 +135,17 @@ class Autopilot:
     def __init__(self, args: argparse.Namespace, params: ParamTable) -> None:
         self.stack = FlightStack(params)
         self.hil = HilLink(*args.sim)
-        self.gcs_link = UdpLink("gcs", (args.bind, args.gcs_port), args.gcs_remote)
-        self.api_link = UdpLink("api", (args.bind, args.api_port), args.api_remote)
-        self.gcs = MavlinkGcs(self.stack, self.gcs_link, self.api_link)
+        face = make_face(args.personality)
+        self.gcs_link = UdpLink("gcs", (args.bind, args.gcs_port), args.gcs_remote, dialect=face.dialect)
+        self.api_link = UdpLink("api", (args.bind, args.api_port), args.api_remote, dialect=face.dialect)
+        self.gcs = MavlinkGcs(self.stack, self.gcs_link, self.api_link, face=face)
         self.selector = selectors.DefaultSelector()
         for ls in self.gcs.links:
             self.selector.register(ls.link.sock, selectors.EVENT_READ, ls)
+        self.tcp: TcpServer | None = None
+        if args.personality == "ardupilot":
+            self.tcp = TcpServer((args.bind, args.tcp_port), face.dialect)
+            self.selector.register(self.tcp.sock, selectors.EVENT_READ, "tcp")
         self.hil_registered = False
         self.hil_fd = -1
         self.hil_heartbeat = RateDivider(1.0)
@@ -179,6 +198,8 @@ class Autopilot:
             *self.api_link.remote,
             *self.hil.address,
         )
+        if self.tcp is not None:
+            log.info("%s personality, MAVLink TCP on %d", self.gcs.face.name, self.tcp.local_port)
         while self.running:
             now = time.monotonic()
             self._connect(now)
@@ -190,15 +211,37 @@ class Autopilot:
                     self._on_hil()
                     if not self.hil.connected:
                         self._drop_hil()
+                elif key.data == "tcp":
+                    self._accept_tcp()
                 elif isinstance(key.data, LinkState):
                     self.gcs.receive(key.data)
             self.gcs.poll()
+            self._drop_closed_tcp()
             self._account(start)
         self.hil.close()
         for ls in self.gcs.links:
             ls.link.close()
+        if self.tcp is not None:
+            self.tcp.close()
         log.info("autopilot stopped")
         return 0
+
+    def _accept_tcp(self) -> None:
+        assert self.tcp is not None
+        link = self.tcp.accept()
+        if link is not None:
+            self.selector.register(link.sock, selectors.EVENT_READ, self.gcs.add_link(link, "tcp"))
+
+    def _drop_closed_tcp(self) -> None:
+        for ls in self.gcs.links[2:]:
+            if ls.link.closed:
+                log.info("MAVLink %s closed", ls.link.name)
+                self.gcs.remove_link(ls)
+                try:
+                    self.selector.unregister(ls.link.sock)
+                except (KeyError, ValueError):
+                    pass
+                ls.link.close()
 
     def _account(self, start: float) -> None:
         end = time.monotonic()

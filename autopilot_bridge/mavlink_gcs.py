@@ -28,6 +28,7 @@ from autopilot_bridge.commander import (
     UNSUPPORTED,
     CommandResult,
 )
+from autopilot_bridge.face import Face, make_face
 from autopilot_bridge.flight_stack import FlightStack
 from autopilot_bridge.mission import (
     MissionItem,
@@ -161,6 +162,7 @@ class LinkState:
 
     link: UdpLink
     streams: dict[str, Stream]
+    kind: str = "gcs"  # "gcs", "api" or "tcp": which default stream set (and, for ArduPilot, SRn_)
     param_queue: deque = field(default_factory=deque)  # (index, address)
     next_due_us: int = -1  # the earliest stream deadline: most sensor ticks stop at this comparison
 
@@ -180,11 +182,15 @@ class MavlinkGcs:
         gcs_link: UdpLink,
         api_link: UdpLink,
         wall_clock: Callable[[], float] = time.monotonic,
+        face: Face | None = None,
     ) -> None:
         self.stack = stack
+        self.face = face if face is not None else make_face("px4")
+        self.face.attach(self)
+        self.msg_names = {**MSG_NAMES, **self.face.extra_message_ids}
         self.links = [
-            LinkState(gcs_link, _streams(NORMAL_RATES)),
-            LinkState(api_link, _streams(ONBOARD_RATES)),
+            LinkState(gcs_link, _streams(self.face.stream_rates("gcs") or NORMAL_RATES), "gcs"),
+            LinkState(api_link, _streams(self.face.stream_rates("api") or ONBOARD_RATES), "api"),
         ]
         self.clock = wall_clock
         self.last_gcs_heartbeat = -math.inf
@@ -194,6 +200,16 @@ class MavlinkGcs:
         self.load_permille = 0
         self._bad_setpoint_text_wall = -math.inf
         self._after_ack: list[tuple[LinkState, str, tuple[str, int] | None]] = []
+
+    def add_link(self, link, kind: str) -> LinkState:
+        """A link that came up while running (a TCP client): it gets the default streams of `kind`."""
+        ls = LinkState(link, _streams(self.face.stream_rates(kind) or NORMAL_RATES), kind)
+        self.links.append(ls)
+        return ls
+
+    def remove_link(self, ls: LinkState) -> None:
+        if ls in self.links[2:]:
+            self.links.remove(ls)
 
     # ---- the clock ticks ----------------------------------------------------------------
     def tick(self, now_us: int) -> None:
@@ -247,12 +263,13 @@ class MavlinkGcs:
         cmd = self.stack.commander
         texts, cmd.texts = cmd.texts, []
         for severity, text in texts:
+            text = self.face.text(text)
             log.info("statustext: %s", text)
             self.broadcast(self._mav().statustext_encode(severity, text.encode()[:50]))
         events, cmd.events_out = cmd.events_out, []
         for event in events:
             if event[0] == "reached":
-                self.broadcast(self._mav().mission_item_reached_encode(event[1]))
+                self.broadcast(self._mav().mission_item_reached_encode(self.face.mission_seq_out(event[1])))
             elif event[0] == "current":
                 for ls in self.links:
                     self._send_stream(ls, "MISSION_CURRENT")
@@ -281,7 +298,7 @@ class MavlinkGcs:
         if getattr(msg, "target_component", 0) not in (0, COMPONENT_ID):
             return  # addressed to another component of this system (a camera, a gimbal)
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
-        handler = getattr(self, f"_on_{kind.lower()}", None)
+        handler = self.face.handler(kind.lower()) or getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
             self._update_link_status(self.clock())  # a setpoint and a mode switch may share one read
             handler(ls, msg, address, sender)
@@ -324,6 +341,9 @@ class MavlinkGcs:
         """Carry out one COMMAND_LONG / COMMAND_INT (frame None for COMMAND_LONG)."""
         cmd = self.stack.commander
         m = mavlink
+        answer = self.face.command(ls, address, sender, command, p, frame)
+        if answer is not None:
+            return answer
         if command == m.MAV_CMD_COMPONENT_ARM_DISARM:
             force = abs(p[1] - FORCE_MAGIC) < 0.5
             if p[0] == 1.0:
@@ -365,13 +385,13 @@ class MavlinkGcs:
         if command == m.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(ls, p[0], p[1])
         if command == m.MAV_CMD_GET_MESSAGE_INTERVAL:
-            name = MSG_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
+            name = self.msg_names.get(int(p[0])) if math.isfinite(p[0]) else None
             if name is None or name not in ls.streams:
                 return CommandResult(DENIED, "unknown message")
             self._after_ack.append((ls, f"MESSAGE_INTERVAL:{int(p[0])}", address))
             return CommandResult(ACCEPTED)
         if command == m.MAV_CMD_REQUEST_MESSAGE:
-            name = MSG_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
+            name = self.msg_names.get(int(p[0])) if math.isfinite(p[0]) else None
             if name is None:
                 return CommandResult(DENIED, "message not available")
             if name == "HOME_POSITION" and not cmd.home.valid:
@@ -414,7 +434,7 @@ class MavlinkGcs:
     def _set_interval(self, ls: LinkState, message_id: float, interval: float) -> CommandResult:
         if not (math.isfinite(message_id) and math.isfinite(interval)):
             return CommandResult(DENIED, "parameters must be numbers")
-        name = MSG_NAMES.get(int(message_id))
+        name = self.msg_names.get(int(message_id))
         if name is None or name not in ls.streams:
             return CommandResult(DENIED, f"message {int(message_id)} cannot be streamed")
         stream = ls.streams[name]
@@ -430,7 +450,7 @@ class MavlinkGcs:
 
     # ---- parameters -----------------------------------------------------------------------
     def _param_value(self, index: int):
-        table = self.stack.params
+        table = self.face.params(self.stack.params)
         spec = table.specs[index]
         kind = mavlink.MAV_PARAM_TYPE_INT32 if spec.kind == INT32 else mavlink.MAV_PARAM_TYPE_REAL32
         return self._mav().param_value_encode(
@@ -438,10 +458,10 @@ class MavlinkGcs:
         )
 
     def _on_param_request_list(self, ls, msg, address, sender) -> None:
-        ls.param_queue.extend((i, address) for i in range(len(self.stack.params)))
+        ls.param_queue.extend((i, address) for i in range(len(self.face.params(self.stack.params))))
 
     def _on_param_request_read(self, ls, msg, address, sender) -> None:
-        table = self.stack.params
+        table = self.face.params(self.stack.params)
         index = msg.param_index if msg.param_index >= 0 else table.index(_text(msg.param_id))
         if 0 <= index < len(table):
             ls.link.send(self._param_value(index), address)
@@ -465,6 +485,7 @@ class MavlinkGcs:
     # ---- missions -----------------------------------------------------------------------
     def _mission_reply(self, ls: LinkState, reply, address, sender) -> None:
         mav = self._mav()
+        reply = self.face.mission_reply(reply)
         if isinstance(reply, SendRequest):
             msg = mav.mission_request_int_encode(sender[0], sender[1], reply.seq, reply.mission_type)
         elif isinstance(reply, SendAck):
@@ -473,7 +494,7 @@ class MavlinkGcs:
             msg = mav.mission_count_encode(sender[0], sender[1], reply.count, reply.mission_type)
         elif isinstance(reply, SendItem):
             it = reply.item
-            current = 1 if it.seq == self.stack.mission.current else 0
+            current = 1 if it.seq == self.face.mission_seq_out(self.stack.mission.current) else 0
             msg = mav.mission_item_int_encode(
                 sender[0],
                 sender[1],
@@ -634,11 +655,11 @@ class MavlinkGcs:
     def _send_stream(self, ls: LinkState, name: str, address=None) -> None:
         if name.startswith("MESSAGE_INTERVAL:"):
             message_id = int(name.split(":")[1])
-            stream = ls.streams[MSG_NAMES[message_id]]
+            stream = ls.streams[self.msg_names[message_id]]
             interval = stream.interval_us if stream.interval_us > 0 else -1
             ls.link.send(self._mav().message_interval_encode(message_id, interval), address)
             return
-        builder = getattr(self, f"_build_{name.lower()}")
+        builder = self.face.builder(name.lower()) or getattr(self, f"_build_{name.lower()}")
         for msg in builder():
             ls.link.send(msg, address)
 

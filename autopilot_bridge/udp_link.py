@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import socket
 import time
+from types import ModuleType
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -29,6 +30,7 @@ class UdpLink:
         remote: tuple[str, int],
         system_id: int = 1,
         component_id: int = 1,
+        dialect: ModuleType = mavlink,
     ) -> None:
         self.name = name
         self.remote = remote
@@ -37,7 +39,8 @@ class UdpLink:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER)
         self.sock.bind(bind)
         self.sock.setblocking(False)
-        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.dialect = dialect
+        self.mav = dialect.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
         self._parsers: dict[tuple[str, int], mavlink.MAVLink] = {}
         self.peers: dict[tuple[str, int], float] = {}  # address -> wall time last heard
@@ -67,7 +70,7 @@ class UdpLink:
             if parser is None:
                 if len(self._parsers) > 64:
                     self._parsers.clear()
-                parser = mavlink.MAVLink(None)
+                parser = self.dialect.MAVLink(None)
                 parser.robust_parsing = True
                 self._parsers[address] = parser
             try:

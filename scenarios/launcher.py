@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot_bridge.face import PERSONALITIES
+from autopilot_bridge.face_ardupilot import MODE_NAMES as ARDUCOPTER_MODES
 from autopilot_bridge.topics import NavState
 from scenarios.processes import die_with_parent
 
@@ -44,6 +46,8 @@ class Status:
         if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
             main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
             self.mode = MODE_NAMES.get((main, sub), f"{main}/{sub}")
+            if msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+                self.mode = ARDUCOPTER_MODES.get(msg.custom_mode, str(msg.custom_mode))
             self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         elif kind == "GLOBAL_POSITION_INT":
             self.altitude_m = msg.relative_alt * 1e-3
@@ -76,6 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="physics pacing, multiple of real time; 0 = as fast as lockstep allows (default 1)",
     )
     ap.add_argument("--sim-port", type=int, default=4560, help="TCP port of the physics server")
+    ap.add_argument(
+        "--personality",
+        choices=PERSONALITIES,
+        default="px4",
+        help="the autopilot's MAVLink face: px4 (default) or ardupilot (MAVProxy, DroneKit; adds TCP)",
+    )
+    ap.add_argument(
+        "--tcp-port", type=int, default=5760, help="ardupilot personality: MAVLink TCP port (SITL's 5760)"
+    )
     ap.add_argument("--gcs-port", type=int, default=18570, help="the autopilot's local GCS-link UDP port")
     ap.add_argument("--qgc-port", type=int, default=14550, help="where the GCS link sends (QGroundControl)")
     ap.add_argument("--api-port", type=int, default=14580, help="the autopilot's local API-link UDP port")
@@ -127,6 +140,8 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         "--log-level",
         "WARNING",
     ]
+    if args.personality != "px4":
+        autopilot += ["--personality", args.personality, "--tcp-port", str(args.tcp_port)]
     children = [("physics server", sim), ("autopilot", autopilot)]
     if not args.no_zenoh:
         children.append(
@@ -169,6 +184,11 @@ def connection_help(args: argparse.Namespace) -> str:
         f"  MAVSDK         : udpin://0.0.0.0:{args.mavsdk_port}",
         f"  pymavlink      : udpin:127.0.0.1:{args.qgc_port}  or  udpout:127.0.0.1:{args.gcs_port}",
     ]
+    if args.personality == "ardupilot":
+        lines += [
+            f"  MAVProxy       : mavproxy.py --master tcp:127.0.0.1:{args.tcp_port}",
+            f"  DroneKit       : connect('tcp:127.0.0.1:{args.tcp_port}', wait_ready=True)",
+        ]
     if not args.no_zenoh:
         lines.append(f"  Zenoh          : {args.zenoh}   (tethersim telemetry list --connect {args.zenoh})")
     if dashboard_available(args):

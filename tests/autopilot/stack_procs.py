@@ -34,8 +34,11 @@ class Stack:
         sim_args: tuple[str, ...] = (),
         autopilot_args: tuple[str, ...] = (),
         zenoh: bool = False,
+        personality: str = "px4",
     ) -> None:
         self.tmp = tmp
+        self.personality = personality
+        self.tcp_port = free_port(socket.SOCK_STREAM)  # the ardupilot personality's MAVLink TCP port
         self.zenoh = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}" if zenoh else ""
         self.sim_port = free_port(socket.SOCK_STREAM)
         self.gcs_remote, self.api_remote = free_port(), free_port()
@@ -88,6 +91,10 @@ class Stack:
                 f"127.0.0.1:{self.api_remote}",
                 "--log-level",
                 "WARNING",
+                "--personality",
+                self.personality,
+                "--tcp-port",
+                str(self.tcp_port),
                 *self.autopilot_args,
             ],
             cwd=ROOT,
@@ -125,17 +132,31 @@ class Stack:
             handle.close()
 
 
+# The same flight states under both personalities: PX4 (main, sub) or ArduCopter mode numbers.
+PX4_MODES = {"hold": ((4, 3),), "land": ((4, 6),), "rtl": ((4, 5),), "mission": ((4, 4),)}
+ARDUCOPTER_MODES = {"hold": (4, 5, 16, 17), "land": (9,), "rtl": (6, 21), "mission": (3,)}
+
+
 class Gcs:
     """A pymavlink ground station listening where the autopilot's GCS link sends."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int | None = None, url: str | None = None, personality: str = "px4") -> None:
         self.conn = mavutil.mavlink_connection(
-            f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+            url or f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
         )
         self.mav = self.conn.mav
         self.last_heartbeat = 0.0
         self.texts: list[str] = []
         self.heartbeats = True
+        self.ardupilot = personality == "ardupilot"
+        self.home_altitude = math.nan  # from the last HOME_POSITION seen
+
+    @classmethod
+    def of(cls, stack: Stack) -> Gcs:
+        """The ground station a personality's user would use: UDP 14550-style for PX4, TCP for ArduPilot."""
+        if stack.personality == "ardupilot":
+            return cls(url=f"tcp:127.0.0.1:{stack.tcp_port}", personality="ardupilot")
+        return cls(stack.gcs_remote)
 
     def close(self) -> None:
         self.conn.close()
@@ -161,6 +182,8 @@ class Gcs:
                 continue
             if msg.get_type() == "STATUSTEXT":
                 self.texts.append(msg.text)
+            elif msg.get_type() == "HOME_POSITION":
+                self.home_altitude = msg.altitude * 1e-3
             if types is None or msg.get_type() in types:
                 return msg
 
@@ -213,6 +236,22 @@ class Gcs:
         custom = (main << 16) | (sub << 24)
         return lambda m: m.get_srcComponent() == 1 and m.custom_mode == custom
 
+    def in_mode(self, name: str):
+        """A HEARTBEAT predicate: the vehicle is in flight state `name` (hold, land, rtl, mission)."""
+        if self.ardupilot:
+            numbers = ARDUCOPTER_MODES[name]
+            return lambda m: m.get_srcComponent() == 1 and m.custom_mode in numbers
+        customs = [(main << 16) | (sub << 24) for main, sub in PX4_MODES[name]]
+        return lambda m: m.get_srcComponent() == 1 and m.custom_mode in customs
+
+    def set_mode(self, name: str):
+        """DO_SET_MODE into flight state `name` as each personality numbers it; the COMMAND_ACK."""
+        flag = mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.ardupilot:
+            number = {"hold": 4, "land": 9, "rtl": 6, "mission": 3}[name]
+            return self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, flag, number)
+        return self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, flag, *PX4_MODES[name][0])
+
     def wait_landed(self, timeout: float = 60.0):
         M = mavutil.mavlink
         return self.wait(
@@ -232,10 +271,22 @@ class Gcs:
         )
 
     def take_off(self, altitude: float = math.nan, timeout: float = 60.0) -> None:
-        ack = self.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        """Arm and take off to `altitude` (AMSL; NaN: the default), then wait until it holds there.
+
+        ArduPilot's way: GUIDED, arm, NAV_TAKEOFF with p7 above home (NaN: 2.5 m)."""
+        M = mavutil.mavlink
+        if self.ardupilot:
+            assert self.set_mode("hold").result == 0, self.texts
+            if not math.isfinite(self.home_altitude):
+                self.wait(lambda m: True, ("HOME_POSITION",), 30.0, "HOME_POSITION")
+        ack = self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack.result == 0, self.texts
-        ack = self.command(
-            mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, altitude
-        )
+        if self.ardupilot:
+            relative = altitude - self.home_altitude if math.isfinite(altitude) else 2.5
+            ack = self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, relative)
+            assert ack.result == 0, self.texts
+            self.wait(lambda m: "Takeoff complete" in m.text, ("STATUSTEXT",), timeout, "takeoff complete")
+            return
+        ack = self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, altitude)
         assert ack.result == 0, self.texts
         self.wait(self.mode_is(4, 3), ("HEARTBEAT",), timeout, "AUTO.LOITER after takeoff")

@@ -1,0 +1,133 @@
+"""MAVLink over TCP, as ArduPilot SITL serves its SERIAL0 on 127.0.0.1:5760.
+
+`TcpServer` listens; each accepted client becomes a `TcpLink`, a link like the UDP ones (same
+receive/send interface), so `mavproxy.py --master tcp:127.0.0.1:5760` and DroneKit's
+`connect('tcp:127.0.0.1:5760')` connect unchanged, several at once. A client that is too slow to
+read loses telemetry (its backlog is capped) rather than slowing the control loop; a client that
+closes or breaks its connection is dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+from types import ModuleType
+
+from pymavlink.dialects.v20 import common as mavlink
+
+log = logging.getLogger(__name__)
+
+MAX_BACKLOG = 256 * 1024  # bytes queued for one client before telemetry is dropped
+READ_SIZE = 65536
+
+
+class TcpLink:
+    """One connected client."""
+
+    def __init__(self, sock: socket.socket, address: tuple[str, int], dialect: ModuleType = mavlink,
+                 system_id: int = 1, component_id: int = 1) -> None:
+        self.name = f"tcp {address[0]}:{address[1]}"
+        self.sock = sock
+        self.remote = address
+        self.sock.setblocking(False)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.dialect = dialect
+        self.mav = dialect.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._parser = dialect.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._out = bytearray()
+        self.closed = False
+        self.bad_packets = 0
+        self.sent = 0
+
+    @property
+    def local_port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def receive(self) -> list[tuple[object, tuple[str, int]]]:
+        """Decoded messages from what the client has sent; marks the link closed at end of stream."""
+        try:
+            data = self.sock.recv(READ_SIZE)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError as exc:
+            log.info("%s: %s", self.name, exc)
+            data = b""
+        if not data:
+            self.closed = True
+            return []
+        try:
+            messages = self._parser.parse_buffer(data) or []
+        except Exception:  # a broken stream must not take the link down: start a fresh parser
+            self.bad_packets += 1
+            self._parser = self.dialect.MAVLink(None)
+            self._parser.robust_parsing = True
+            return []
+        out = []
+        for m in messages:
+            if m.get_type() == "BAD_DATA":
+                self.bad_packets += 1
+            else:
+                out.append((m, self.remote))
+        return out
+
+    def send(self, msg: object, to: tuple[str, int] | None = None) -> None:
+        """Queue one message for the client and write what the socket takes now."""
+        if self.closed:
+            return
+        buf = msg.pack(self.mav)  # type: ignore[attr-defined]
+        self.mav.seq = (self.mav.seq + 1) % 256
+        if len(self._out) + len(buf) > MAX_BACKLOG:
+            return  # the client does not keep up: drop, never block the loop
+        self._out += buf
+        self.sent += 1
+        self.flush()
+
+    def flush(self) -> None:
+        while self._out and not self.closed:
+            try:
+                n = self.sock.send(self._out)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                log.info("%s: %s", self.name, exc)
+                self.closed = True
+                return
+            del self._out[:n]
+
+    def close(self) -> None:
+        self.closed = True
+        self.sock.close()
+
+
+class TcpServer:
+    """The listening socket; `accept` hands out new client links."""
+
+    def __init__(self, bind: tuple[str, int], dialect: ModuleType = mavlink) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind(bind)
+        self.sock.listen(8)
+        self.sock.setblocking(False)
+        self.dialect = dialect
+
+    @property
+    def local_port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def accept(self) -> TcpLink | None:
+        try:
+            sock, address = self.sock.accept()
+        except (BlockingIOError, InterruptedError, OSError):
+            return None
+        log.info("MAVLink TCP client %s:%d connected", *address)
+        return TcpLink(sock, address, self.dialect)
+
+    def close(self) -> None:
+        self.sock.close()
