@@ -176,6 +176,11 @@ ALIASES = (
 )
 
 
+# Read-only values clients look for: ARMING_CHECK 1 (all checks: MAVProxy's arm module warns
+# "Arming checks disabled" otherwise; tethersim's checks cannot be turned off), SYSID_THISMAV.
+CONSTANTS = (("ARMING_CHECK", 1.0), ("SYSID_THISMAV", 1.0))
+
+
 @dataclass(frozen=True)
 class Entry:
     """One parameter as this face lists it."""
@@ -185,6 +190,7 @@ class Entry:
     alias: Alias | None = None
     target: str = ""  # the stack parameter (aliases and plain names)
     group: tuple[int, str] | None = None  # SRn_<group>: (serial, group)
+    constant: float | None = None
 
 
 class ArduPilotParams:
@@ -206,6 +212,8 @@ class ArduPilotParams:
                 self.specs.append(Entry(spec.name, spec.kind, None, spec.name))
             else:
                 self.specs.append(Entry(alias.name, alias.kind or spec.kind, alias, spec.name))
+        for name, value in CONSTANTS:
+            self.specs.append(Entry(name, INT32, constant=value))
         for serial in sorted(set(SERIAL_OF_LINK.values())):
             for group in GROUPS:
                 self.specs.append(Entry(f"SR{serial}_{group}", INT32, group=(serial, group)))
@@ -222,6 +230,8 @@ class ArduPilotParams:
 
     def value(self, i: int) -> float:
         e = self.specs[i]
+        if e.constant is not None:
+            return e.constant
         if e.group is not None:
             return self.face.group_rate(*e.group)
         stack_value = self.table[e.target]
@@ -245,6 +255,8 @@ class ArduPilotParams:
         e = self.specs[i]
         if not math.isfinite(value):
             return f"{name}: not a finite number"
+        if e.constant is not None:
+            return None if value == e.constant else f"{name} is fixed at {e.constant:g} in tethersim"
         if e.group is not None:
             if not 0 <= value <= MAX_STREAM_HZ:
                 return f"{name} {value:g}: out of range [0, {MAX_STREAM_HZ:g}]"
@@ -555,6 +567,13 @@ class ArduPilotFace(Face):
         yield gcs._mav().heartbeat_encode(
             apm.MAV_TYPE_QUADROTOR, apm.MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode, state
         )
+
+    def build_sys_status(self):
+        """As ArduPilot: the geofence reports healthy when not breached (MAVProxy says "fence breach"
+        when that bit goes unhealthy); tethersim has no fence, so it is never breached."""
+        for msg in self.gcs._build_sys_status():
+            msg.onboard_control_sensors_health |= apm.MAV_SYS_STATUS_GEOFENCE
+            yield msg
 
     def build_autopilot_version(self):
         from autopilot_bridge.mavlink_gcs import VERSION
