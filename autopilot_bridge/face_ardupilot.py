@@ -353,7 +353,7 @@ class ArduPilotFace(Face):
                 if cmd.armed:
                     return CommandResult(ACCEPTED)
                 if self.mode() in NOT_ARMABLE and not force:
-                    return self._refused("Arm: Mode not armable")
+                    return self._refused(f"Arm: {MODE_NAMES[self.mode()]} mode not armable")
                 result = cmd.arm(force)
             elif p[0] == 0.0:
                 result = cmd.disarm(force)

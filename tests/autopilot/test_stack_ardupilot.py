@@ -234,7 +234,7 @@ def test_mission_with_home_as_item_zero(ardu):
 
     assert gcs.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, AUTO).result == M.MAV_RESULT_ACCEPTED
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_FAILED  # AUTO: not armable
-    gcs.wait(lambda m: "Mode not armable" in m.text, ("STATUSTEXT",), 5.0, "not armable")
+    gcs.wait(lambda m: "Arm: AUTO mode not armable" in m.text, ("STATUSTEXT",), 5.0, "not armable")
     assert gcs.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, GUIDED).result == M.MAV_RESULT_ACCEPTED
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
     assert gcs.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, AUTO).result == M.MAV_RESULT_ACCEPTED
