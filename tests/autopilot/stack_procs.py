@@ -221,7 +221,9 @@ class Gcs:
     def set_param(self, name: str, value: float, int32: bool = False):
         import struct
 
-        if int32:
+        if int32 and self.ardupilot:  # C-cast: the float carries the integer's value
+            wire, kind = float(value), mavutil.mavlink.MAV_PARAM_TYPE_INT32
+        elif int32:
             wire = struct.unpack("<f", struct.pack("<i", int(value)))[0]
             kind = mavutil.mavlink.MAV_PARAM_TYPE_INT32
         else:

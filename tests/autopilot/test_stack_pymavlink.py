@@ -34,10 +34,20 @@ EXPECTED_STREAMS = {
 }
 
 
-@pytest.fixture
-def stack(tmp_path):
-    s = Stack(tmp_path)
-    gcs = Gcs(s.gcs_remote)
+# ArduPilot's names for the parameters these tests set (the same values: docs/autopilot.md).
+NAMES = {
+    "px4": {"MPC_XY_P": "MPC_XY_P", "MIS_TAKEOFF_ALT": "MIS_TAKEOFF_ALT", "COM_DL_LOSS_T": "COM_DL_LOSS_T",
+            "NAV_DLL_ACT": "NAV_DLL_ACT"},
+    "ardupilot": {"MPC_XY_P": "PSC_POSXY_P", "MIS_TAKEOFF_ALT": "PILOT_TKOFF_ALT",
+                  "COM_DL_LOSS_T": "FS_GCS_TIMEOUT", "NAV_DLL_ACT": "FS_GCS_ENABLE"},
+}
+REFUSED = (M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED)  # PX4 denies; ArduPilot mostly fails
+
+
+@pytest.fixture(params=["px4", "ardupilot"])
+def stack(tmp_path, request):
+    s = Stack(tmp_path, personality=request.param)
+    gcs = Gcs.of(s)
     yield s, gcs
     gcs.close()
     s.stop()
@@ -61,7 +71,8 @@ def hold_stats(gcs, seconds_of_sim: float):
 
 
 def test_params_takeoff_hold_reposition_land_autodisarm(stack):
-    _, gcs = stack
+    s, gcs = stack
+    names = NAMES[s.personality]
     gcs.connect()
     # The whole parameter table: constant count, every index once.
     gcs.mav.param_request_list_send(1, 1)
@@ -73,21 +84,23 @@ def test_params_takeoff_hold_reposition_land_autodisarm(stack):
         assert msg.param_count == first.param_count
         seen[msg.param_index] = msg
     assert sorted(seen) == list(range(first.param_count))
-    assert {"MPC_XY_P", "MC_ROLLRATE_P", "MIS_TAKEOFF_ALT", "COM_DL_LOSS_T", "TET_TENSION_MAX"} <= {
-        m.param_id for m in seen.values()
-    }
-    echo = gcs.set_param("MIS_TAKEOFF_ALT", 4.0)
-    assert echo.param_value == pytest.approx(4.0)
+    wanted = {names[n] for n in ("MPC_XY_P", "MIS_TAKEOFF_ALT", "COM_DL_LOSS_T")}
+    assert wanted | {"MC_ROLLRATE_P", "TET_TENSION_MAX"} <= {m.param_id for m in seen.values()}
+    scale = 100.0 if gcs.ardupilot else 1.0  # PILOT_TKOFF_ALT is in cm
+    echo = gcs.set_param(names["MIS_TAKEOFF_ALT"], 4.0 * scale)
+    assert echo.param_value == pytest.approx(4.0 * scale)
 
     # Every stream a ground station needs, and AUTOPILOT_VERSION on request.
     names = set()
+    # ArduPilot streams ATTITUDE_QUATERNION only when asked for it by SET_MESSAGE_INTERVAL
+    expected = EXPECTED_STREAMS - ({"ATTITUDE_QUATERNION"} if gcs.ardupilot else set())
     for _ in range(400):
         msg = gcs.recv(timeout=2.0)
         if msg is not None:
             names.add(msg.get_type())
-        if EXPECTED_STREAMS <= names:
+        if expected <= names:
             break
-    assert EXPECTED_STREAMS <= names
+    assert expected <= names
     assert (
         gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result
         == M.MAV_RESULT_ACCEPTED
@@ -100,7 +113,7 @@ def test_params_takeoff_hold_reposition_land_autodisarm(stack):
     assert battery.voltages[0] == 24000 and battery.battery_remaining == 100
 
     lat0, lon0, alt0 = home_of(gcs)
-    gcs.take_off()
+    gcs.take_off(alt0 + 4.0 if gcs.ardupilot else math.nan)  # ArduPilot's take-off always names it
     alts, _ = hold_stats(gcs, 3.0)
     assert min(alts) > 4.0 - 0.35 and max(alts) < 4.0 + 0.35
     tension = gcs.wait(
@@ -146,20 +159,25 @@ def test_bad_input_is_refused_and_the_hover_holds(stack):
     s, gcs = stack
     gcs.connect()
     lat0, lon0, alt0 = home_of(gcs)
+    names = NAMES[s.personality]
+
+    def takeoff(amsl):  # PX4: p7 above mean sea level; ArduPilot: p7 above home
+        p7 = amsl - alt0 if gcs.ardupilot else amsl
+        return gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, p7).result
+
+    if gcs.ardupilot:
+        assert gcs.set_mode("hold").result == M.MAV_RESULT_ACCEPTED  # GUIDED
     arm = gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert arm.result == M.MAV_RESULT_ACCEPTED
     for altitude in (alt0 - 2.0, alt0 + 20.0):  # below home, beyond the 10 m tether
-        ack = gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, altitude)
-        assert ack.result == M.MAV_RESULT_DENIED
-    ack = gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt0 + 3.0)
-    assert ack.result == M.MAV_RESULT_ACCEPTED
-    gcs.wait(gcs.mode_is(4, 3), ("HEARTBEAT",), 60.0, "hover")
+        assert takeoff(altitude) in REFUSED
+    assert takeoff(alt0 + 3.0) == M.MAV_RESULT_ACCEPTED
+    gcs.wait(lambda m: abs(m.relative_alt * 1e-3 - 3.0) < 0.3, ("GLOBAL_POSITION_INT",), 60.0, "3 m up")
+    gcs.wait(gcs.in_mode("hold"), ("HEARTBEAT",), 60.0, "hover")
     before = gcs.position()
 
     denied = M.MAV_RESULT_DENIED
-    assert (
-        gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt0 + 4.0).result == denied
-    )
+    assert takeoff(alt0 + 4.0) in REFUSED
     assert (
         gcs.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, math.nan, math.nan, math.nan).result
         == denied
@@ -198,16 +216,18 @@ def test_bad_input_is_refused_and_the_hover_holds(stack):
         == M.MAV_RESULT_ACCEPTED
     )  # here, at the current altitude: valid
     assert gcs.command(31999).result == M.MAV_RESULT_UNSUPPORTED
-    assert gcs.command(M.MAV_CMD_DO_SET_MODE, 1, 1, 0).result == denied  # MANUAL: not on this vehicle
-    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == denied  # disarm in the air
-    old = gcs.set_param("MPC_XY_P", 50.0)
+    # PX4 main mode 1 (MANUAL) / ArduCopter mode 1 (ACRO): not without sticks
+    assert gcs.command(M.MAV_CMD_DO_SET_MODE, 1, 1, 0).result in REFUSED
+    assert gcs.command(M.MAV_CMD_DO_SET_MODE, 1, 77, 0).result in REFUSED  # no such mode
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result in REFUSED  # disarm in the air
+    old = gcs.set_param(names["MPC_XY_P"], 50.0)
     assert old.param_value == pytest.approx(0.95)
-    old = gcs.set_param("NAV_DLL_ACT", 9, int32=True)
+    old = gcs.set_param(names["NAV_DLL_ACT"], 9, int32=True)
     assert old.param_type == M.MAV_PARAM_TYPE_INT32
-    assert mavutil.mavlink.MAVLink_param_value_message  # the echo decodes
     import struct
 
-    assert struct.unpack("<i", struct.pack("<f", old.param_value))[0] == 0
+    value = old.param_value if gcs.ardupilot else struct.unpack("<i", struct.pack("<f", old.param_value))[0]
+    assert value == 0
 
     # A flood of garbage on both ports the autopilot listens on, with broken MAVLink among it.
     rng = random.Random(7)
@@ -230,7 +250,7 @@ def test_bad_input_is_refused_and_the_hover_holds(stack):
     for plat, plon in points:
         n, e, _ = geo.to_local(plat, plon, 0.0, lat0, lon0, 0.0)
         assert math.hypot(n - n0, e - e0) < 0.5
-    gcs.wait(gcs.mode_is(4, 3), ("HEARTBEAT",), 5.0, "still in AUTO.LOITER")
+    gcs.wait(gcs.in_mode("hold"), ("HEARTBEAT",), 5.0, "still holding")
     assert (
         gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION).result == M.MAV_RESULT_ACCEPTED
     )
@@ -256,11 +276,13 @@ def test_message_interval_changes_a_stream(stack):
 
 
 def test_gcs_heartbeat_loss_returns_home_and_lands(stack):
-    _, gcs = stack
+    s, gcs = stack
     gcs.connect()
     lat0, lon0, alt0 = home_of(gcs)
-    assert gcs.set_param("NAV_DLL_ACT", 2, int32=True).param_value != 0.0  # RTL
-    assert gcs.set_param("COM_DL_LOSS_T", 3.0).param_value == pytest.approx(3.0)
+    names = NAMES[s.personality]
+    rtl = 1 if gcs.ardupilot else 2  # FS_GCS_ENABLE 1 / NAV_DLL_ACT 2
+    assert gcs.set_param(names["NAV_DLL_ACT"], rtl, int32=True).param_value != 0.0
+    assert gcs.set_param(names["COM_DL_LOSS_T"], 3.0).param_value == pytest.approx(3.0)
     gcs.take_off(alt0 + 3.0)
     lat, lon, _ = geo.to_geodetic(3.0, 0.0, 0.0, lat0, lon0, alt0)
     ack = gcs.command_int(
@@ -277,7 +299,7 @@ def test_gcs_heartbeat_loss_returns_home_and_lands(stack):
     assert ack.result == M.MAV_RESULT_ACCEPTED
     gcs.wait(lambda m: abs(m.lat * 1e-7 - lat) < 5e-6, ("GLOBAL_POSITION_INT",), 30.0, "3 m north")
     gcs.heartbeats = False  # the ground station goes silent
-    gcs.wait(gcs.mode_is(4, 5), ("HEARTBEAT",), 30.0, "AUTO.RTL")
+    gcs.wait(gcs.in_mode("rtl"), ("HEARTBEAT",), 30.0, "RTL")
     assert any("GCS link lost" in t for t in gcs.texts)
     gcs.wait_landed(60.0)
     final = gcs.position()
