@@ -25,6 +25,8 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot_bridge.face_ardupilot import MODE_NAMES as ARDUCOPTER_MODES
+
 AUTOPILOT = (1, 1)  # system, component
 GCS_SYSTEM, GCS_COMPONENT = 255, 190
 MODE_NAMES = {
@@ -66,6 +68,7 @@ class GroundStation:
     texts: list[str] = field(default_factory=list)
     homes: list[float] = field(default_factory=list)  # HOME_POSITION altitudes (m AMSL), in arrival order
     received: int = 0
+    c_cast: bool = False  # ArduPilot's parameter encoding: the float carries integers' values too
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -142,6 +145,8 @@ class GroundStation:
             self._stamp_at_last_heartbeat = self.last_stamp_usec
             main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
             mode = MODE_NAMES.get((main, sub), f"{main}/{sub}")
+            if msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+                mode = ARDUCOPTER_MODES.get(msg.custom_mode, str(msg.custom_mode))
             armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             if not self.modes or (self.modes[-1].mode, self.modes[-1].armed) != (mode, armed):
                 self.modes.append(ModeChange(self.last_stamp_usec, mode, armed))
@@ -154,7 +159,7 @@ class GroundStation:
             name = msg.param_id.decode() if isinstance(msg.param_id, bytes) else str(msg.param_id)
             name = name.rstrip("\x00")
             value = float(msg.param_value)
-            if msg.param_type == mavlink.MAV_PARAM_TYPE_INT32:
+            if msg.param_type == mavlink.MAV_PARAM_TYPE_INT32 and not self.c_cast:
                 value = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
             self.param_values[name] = value
         elif kind == "HOME_POSITION":
@@ -222,7 +227,7 @@ class GroundStation:
     def set_param(self, name: str, value: float, integer: bool, timeout: float = 5.0) -> float | None:
         """PARAM_SET; the value the autopilot echoes back (its old value if it refused), None on timeout."""
         self.param_values.pop(name, None)
-        if integer:
+        if integer and not self.c_cast:
             wire = struct.unpack("<f", struct.pack("<i", int(value)))[0]
             kind = mavlink.MAV_PARAM_TYPE_INT32
         else:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot_bridge.face_ardupilot import ALIASES as ARDUPILOT_ALIASES
 from scenarios import stack as stack_module
 from scenarios.gcs import RESULT_NAMES, GroundStation
 from scenarios.hil_gate import HilGate
@@ -61,8 +62,16 @@ def next_due(due_us: int, interval_us: int, now_us: int) -> int:
 class SitlPilot:
     """The timeline's Pilot in sitl mode: MAVLink commands to the autopilot, faults to the server."""
 
-    def __init__(self, gcs: GroundStation, feed: TruthFeed, frame: LocalFrame, home_down: float) -> None:
+    def __init__(
+        self,
+        gcs: GroundStation,
+        feed: TruthFeed,
+        frame: LocalFrame,
+        home_down: float,
+        personality: str = "px4",
+    ) -> None:
         self.gcs, self.feed, self.frame, self.home_down = gcs, feed, frame, home_down
+        self.ardupilot = personality == "ardupilot"
 
     def _result(self, what: str, result: int | None) -> str | None:
         if result == 0:
@@ -85,7 +94,12 @@ class SitlPilot:
         home = self._home_altitude()
         if home is None:
             return "takeoff: the autopilot sent no HOME_POSITION"
-        amsl = home + (self.home_down - float(target[2]))
+        relative = self.home_down - float(target[2])
+        if self.ardupilot:  # ArduCopter: in GUIDED, p7 above home
+            failed = self._result("guided", self.gcs.command(MAV_CMD_DO_SET_MODE, (1.0, 4.0)))
+            answer = self.gcs.command(MAV_CMD_NAV_TAKEOFF, (0.0,) * 6 + (relative,))
+            return failed or self._result("takeoff", answer)
+        amsl = home + relative
         return self._result("takeoff", self.gcs.command(MAV_CMD_NAV_TAKEOFF, (math.nan,) * 6 + (amsl,)))
 
     def _home_altitude(self) -> float | None:
@@ -97,7 +111,8 @@ class SitlPilot:
         return gcs.homes[-1] if len(gcs.homes) > start else None
 
     def hold(self, target: np.ndarray) -> str | None:
-        return self._result("hold", self.gcs.command(MAV_CMD_DO_SET_MODE, (1.0, 4.0, 3.0)))
+        mode = (1.0, 5.0) if self.ardupilot else (1.0, 4.0, 3.0)  # LOITER / AUTO.LOITER
+        return self._result("hold", self.gcs.command(MAV_CMD_DO_SET_MODE, mode))
 
     def goto(self, target: np.ndarray, speed: float | None) -> str | None:
         """DO_REPOSITION to the target's latitude and longitude, at its height above home (as QGC does)."""
@@ -117,13 +132,18 @@ class SitlPilot:
         )
 
     def land(self) -> str | None:
-        return self._result("land", self.gcs.command(MAV_CMD_DO_SET_MODE, (1.0, 4.0, 6.0)))
+        mode = (1.0, 9.0) if self.ardupilot else (1.0, 4.0, 6.0)  # LAND / AUTO.LAND
+        return self._result("land", self.gcs.command(MAV_CMD_DO_SET_MODE, mode))
 
     def inject(self, command: faults.Command) -> str | None:
         return self.feed.inject(faults.to_json(command))
 
     def set_param(self, name: str, value: float) -> str | None:
         spec = PARAM_SPECS[name]
+        if self.ardupilot:  # the ArduPilot name and unit of the same value, when it has one
+            alias = next((a for a in ARDUPILOT_ALIASES if a.target == name), None)
+            if alias is not None and not alias.choices:
+                name, value = alias.name, value * alias.scale
         echoed = self.gcs.set_param(name, value, spec.kind == "INT32")
         if echoed is None:
             return f"PARAM_SET {name}: no PARAM_VALUE in answer"
@@ -207,7 +227,9 @@ def run_sitl(
     config = scenario.sim_config()
     params = scenario.autopilot_params()
     gear_height = float(np.max(np.array(config.vehicle.gear_points)[:, 2]))
-    stack = stack_module.Stack(config, params, out_dir, speed, scenario.output.sample_hz)
+    stack = stack_module.Stack(
+        config, params, out_dir, speed, scenario.output.sample_hz, personality=scenario.personality
+    )
     server = stack.config
     frame = LocalFrame(Geodetic(config.home.latitude_deg, config.home.longitude_deg, config.home.altitude_m))
     home = np.array([config.start.north_m, config.start.east_m, -gear_height])
@@ -225,6 +247,7 @@ def run_sitl(
     error = ""
     missing = 0
     gcs = GroundStation(stack.ports.gcs, stack.ports.autopilot_gcs, out_dir / "flight.tlog")
+    gcs.c_cast = scenario.personality == "ardupilot"
     gate = HilGate(stack.ports.gate, stack.ports.sim)
     feed: TruthFeed | None = None
     selector = selectors.DefaultSelector()
@@ -313,7 +336,7 @@ def run_sitl(
         feed = TruthFeed(stack.ports.zenoh_endpoint, server.vehicle_name)
         if not feed.wait_for_server(30.0):
             raise RuntimeError("no answer from the physics server on Zenoh")
-        pilot = SitlPilot(gcs, feed, frame, float(home[2]))
+        pilot = SitlPilot(gcs, feed, frame, float(home[2]), scenario.personality)
         stack.start_autopilot()
         selector.register(gate.listener, selectors.EVENT_READ, "accept")
         selector.register(gcs.sock, selectors.EVENT_READ, "gcs")

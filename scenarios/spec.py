@@ -18,6 +18,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from autopilot_bridge.face import PERSONALITIES
 from autopilot_bridge.params import INT32, SPECS, ParamTable
 from scenarios import conditions
 from scenarios.errors import ScenarioError
@@ -41,6 +42,7 @@ TOP_LEVEL = (
     "description",
     "seed",
     "mode",
+    "personality",
     "duration",
     "time_limit",
     "params",
@@ -488,6 +490,7 @@ class Scenario:
     description: str = ""
     seed: int = 0
     mode: str = "sitl"
+    personality: str = "px4"  # the autopilot's MAVLink face in sitl mode (docs/autopilot.md)
     duration: float | None = None  # s: run exactly this long; None: until the timeline is done
     time_limit: float = 600.0  # s of simulation time after which a run is stopped as failed
     sim: Mapping[str, Any] = field(default_factory=dict)
@@ -543,6 +546,7 @@ class Scenario:
             description=string(data.get("description", ""), "description"),
             seed=integer(data.get("seed", 0), "seed", 0),
             mode=choice(data.get("mode", "sitl"), "mode", MODES),
+            personality=choice(data.get("personality", "px4"), "personality", PERSONALITIES),
             duration=_positive(data["duration"], "duration") if "duration" in data else None,
             time_limit=_positive(data.get("time_limit", 600.0), "time_limit"),
             sim=sim,
@@ -610,6 +614,10 @@ class Scenario:
                 raise ScenarioError(
                     f"criteria[{i}].during", f"no step is named {criterion.during!r}; named steps: {names}"
                 )
+        if self.personality != "px4" and self.mode != "sitl":
+            raise ScenarioError(
+                "personality", "a personality needs mode 'sitl': direct mode has no autopilot to talk to"
+            )
         if self.initial.state == "hovering":
             if self.mode == "sitl":
                 raise ScenarioError(

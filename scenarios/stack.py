@@ -102,8 +102,10 @@ class Stack:
         out_dir: Path,
         speed: float | None,
         sample_hz: float = 0.0,
+        personality: str = "px4",
     ) -> None:
         self.ports = Ports()
+        self.personality = personality
         self.dir = out_dir / "sitl"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.config = server_config(config, self.ports, self.dir, speed, sample_hz)
@@ -182,6 +184,10 @@ class Stack:
                 str(self.params_file),
                 "--log-level",
                 "INFO",
+                "--personality",
+                self.personality,
+                "--tcp-port",
+                "0",  # the ArduCopter face's TCP port: any free one, never SITL's 5760
             ],
         )
 

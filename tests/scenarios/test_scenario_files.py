@@ -92,6 +92,10 @@ def test_mode_specific_mistakes_are_refused() -> None:
     gps_direct = GOOD + '\n[[steps]]\naction = "fault"\nfault = "gps_loss"\n'
     assert "need mode 'sitl'" in _error(gps_direct).message
     assert _error(GOOD.replace('name = "ok"\n', "")).key == "name"
+    personality_direct = GOOD.replace('mode = "direct"', 'mode = "direct"\npersonality = "ardupilot"')
+    assert "personality needs mode 'sitl'" in _error(personality_direct).message
+    unknown = _error(GOOD.replace('mode = "direct"', 'mode = "sitl"\npersonality = "apm"'))
+    assert unknown.key == "personality" and "ardupilot" in unknown.message
 
 
 def test_the_command_line_refuses_a_broken_file_and_runs_nothing(tmp_path: Path) -> None:

@@ -107,3 +107,22 @@ def _first_difference(a: bytes, b: bytes) -> str:
             cells = [(h, u, v) for h, u, v in zip(header, x.split(","), y.split(","), strict=False) if u != v]
             return f"rows {len(rows_a)} vs {len(rows_b)}; first difference at row {i}: {cells[:6]}"
     return f"rows {len(rows_a)} vs {len(rows_b)}"
+
+
+@pytest.mark.integration
+def test_hover_passes_under_the_ardupilot_personality(tmp_path) -> None:
+    """`personality = "ardupilot"`: the same flight through ArduCopter's face (GUIDED take-off above
+    home, LOITER hold, LAND), and the mode column reads ArduCopter's mode names."""
+    hover = Scenario.load(HOVER)
+    steps = [dict(step) for step in hover.data["steps"]]
+    for step in steps:
+        if step.get("name") == "hold":
+            step["duration"] = 5.0  # lean: the hold itself is the PX4 test's subject
+    scenario = hover.with_values({"personality": "ardupilot", "steps": steps})
+    assert scenario.personality == "ardupilot"
+    result = run(scenario, tmp_path, progress=False, plots=False)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["passed"] is True, summary
+    assert result is not None
+    modes = set((tmp_path / "timeseries.csv").read_text().split())
+    assert any("GUIDED" in m for m in modes) and any("LAND" in m for m in modes)
