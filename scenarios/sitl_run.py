@@ -142,7 +142,12 @@ class SitlPilot:
         spec = PARAM_SPECS[name]
         if self.ardupilot:  # the ArduPilot name and unit of the same value, when it has one
             alias = next((a for a in ARDUPILOT_ALIASES if a.target == name), None)
-            if alias is not None and not alias.choices:
+            if alias is not None and alias.choices:
+                theirs = [face for face, ours in alias.choices if ours == int(value)]
+                if not theirs:
+                    return f"PARAM_SET {name} {value:g}: no {alias.name} value means this"
+                name, value = alias.name, float(theirs[0])
+            elif alias is not None:
                 name, value = alias.name, value * alias.scale
         echoed = self.gcs.set_param(name, value, spec.kind == "INT32")
         if echoed is None:
