@@ -383,6 +383,9 @@ class ArduPilotFace(Face):
             return self._refused("Takeoff: altitude is not a number", DENIED)
         if not cmd.home.valid:
             return self._refused("Takeoff: no home position")
+        est = self.gcs.stack.estimator.estimate
+        if relative <= cmd.home.position[2] - est.position[2]:  # Mode::do_user_takeoff: must climb
+            return self._refused(f"Takeoff: {relative:.1f} m is not above the vehicle")
         result = cmd.takeoff(cmd.home.altitude_m + relative)
         return result if result.accepted else CommandResult(FAILED, result.reason)
 

@@ -24,6 +24,19 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
         return s.getsockname()[1]
 
 
+def wait_tcp(port: int, timeout: float = 60.0) -> None:
+    """Until something accepts on TCP `port` (the autopilot starts listening a moment after launch)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=1.0):
+                return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"nothing accepts on TCP {port}") from None
+            time.sleep(0.2)
+
+
 class Stack:
     """A physics server and an autopilot wired together on free ports; stop() ends both."""
 
@@ -155,6 +168,7 @@ class Gcs:
     def of(cls, stack: Stack) -> Gcs:
         """The ground station a personality's user would use: UDP 14550-style for PX4, TCP for ArduPilot."""
         if stack.personality == "ardupilot":
+            wait_tcp(stack.tcp_port)
             return cls(url=f"tcp:127.0.0.1:{stack.tcp_port}", personality="ardupilot")
         return cls(stack.gcs_remote)
 

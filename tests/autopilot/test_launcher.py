@@ -152,3 +152,22 @@ def test_killing_up_outright_takes_its_children_along():
         for pid in pids(lines).values():
             if alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_the_personality_reaches_the_autopilot_the_help_and_the_status_line():
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    from scenarios.launcher import Status, build_parser, child_commands, connection_help
+
+    args = build_parser().parse_args(["--personality", "ardupilot", "--tcp-port", "5999", "--no-zenoh"])
+    autopilot = dict(child_commands(args))["autopilot"]
+    assert autopilot[-4:] == ["--personality", "ardupilot", "--tcp-port", "5999"]
+    assert "mavproxy.py --master tcp:127.0.0.1:5999" in connection_help(args)
+    default = build_parser().parse_args(["--no-zenoh"])
+    assert "--personality" not in dict(child_commands(default))["autopilot"]
+    assert "mavproxy" not in connection_help(default)
+    status = Status()
+    beat = apm.MAVLink_heartbeat_message(2, apm.MAV_AUTOPILOT_ARDUPILOTMEGA, 217, 4, 4, 3)
+    beat._header = apm.MAVLink_header(0, srcSystem=1, srcComponent=1)
+    status.update(beat, 0.0)
+    assert status.mode == "GUIDED" and status.armed

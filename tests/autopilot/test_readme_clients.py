@@ -15,7 +15,6 @@ import os
 import re
 import shlex
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -23,7 +22,7 @@ from pathlib import Path
 
 import pexpect
 import pytest
-from stack_procs import ROOT, TETHERSIM, Gcs, mavutil
+from stack_procs import ROOT, TETHERSIM, Gcs, mavutil, wait_tcp
 
 from autopilot_bridge import geo
 
@@ -41,17 +40,6 @@ def readme_block(name: str) -> str:
     assert match is not None, f"no code block after the {name} marker"
     indent = len(match.group(1))
     return "\n".join(line[indent:] for line in match.group(2).splitlines()) + "\n"
-
-
-def wait_port(port: int, timeout: float = 120.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=1.0):
-                return
-        except OSError:
-            time.sleep(0.3)
-    raise AssertionError(f"nothing listens on TCP {port}")
 
 
 class Up:
@@ -99,7 +87,7 @@ def ardupilot_up(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("up_ardupilot")
     up = Up(tmp, "--personality", "ardupilot")
     try:
-        wait_port(5760)
+        wait_tcp(5760, 120.0)
         watch = Gcs(url="tcp:127.0.0.1:5760", personality="ardupilot")
         watch.wait(lambda m: m.flags & M.EKF_PRED_POS_HORIZ_ABS, ("EKF_STATUS_REPORT",), 120.0, "EKF ok")
         yield tmp, watch

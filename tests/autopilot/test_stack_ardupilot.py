@@ -249,3 +249,36 @@ def test_mission_with_home_as_item_zero(ardu):
     final = gcs.position()
     n, e, _ = geo.to_local(final.lat * 1e-7, final.lon * 1e-7, 0.0, lat0, lon0, 0.0)
     assert abs(n - 3.0) < 0.7 and abs(e) < 0.7
+
+
+def test_tcp_clients_come_and_go_and_garbage_changes_nothing(ardu):
+    s, gcs = ardu
+    import os
+    import random
+    import socket
+
+    rng = random.Random(3)
+    valid = gcs.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    packet = valid.pack(gcs.mav)
+    for _ in range(5):  # garbage, truncated and corrupted packets, then a hang-up mid-packet
+        with socket.create_connection(("127.0.0.1", s.tcp_port), timeout=5.0) as raw:
+            for i in range(200):
+                if i % 3 == 0:
+                    raw.sendall(os.urandom(rng.randrange(1, 300)))
+                elif i % 3 == 1:
+                    broken = bytearray(packet)
+                    broken[rng.randrange(10, len(broken))] ^= 0xFF  # a bad checksum must not arm
+                    raw.sendall(bytes(broken))
+                else:
+                    raw.sendall(packet[: rng.randrange(1, len(packet) - 1)])
+    armed = M.MAV_MODE_FLAG_SAFETY_ARMED
+    for _ in range(3):
+        hb = gcs.wait(lambda m: m.get_srcComponent() == 1, ("HEARTBEAT",), 10.0, "heartbeat")
+        assert not hb.base_mode & armed
+    assert gcs.command(31999).result == M.MAV_RESULT_UNSUPPORTED  # the first client still served
+    other = Gcs(url=f"tcp:127.0.0.1:{s.tcp_port}", personality="ardupilot")  # and a new one too
+    try:
+        other.wait(lambda m: m.get_srcComponent() == 1, ("HEARTBEAT",), 10.0, "heartbeat on a new client")
+        assert other.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result == 0
+    finally:
+        other.close()
