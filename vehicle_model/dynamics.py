@@ -21,10 +21,6 @@ OK = 0
 NONFINITE_VEHICLE = 1
 NONFINITE_ATTITUDE = 2
 NONFINITE_TETHER = 3
-FOLDED_JOINT = 4
-
-# A joint with a spring is "folded back on itself" when cos(theta) drops below this.
-_FOLD_COS = -1.0 + 1e-6
 
 
 @njit(cache=True, inline="always")
@@ -46,8 +42,13 @@ def node_kinematics(r, v, Q, W, links, pos, vel):
 
 
 @njit(cache=True, inline="always")
-def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension):
-    """Tension t_i in every link from the tridiagonal system; Thomas algorithm, O(n)."""
+def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension, reeling,
+                   reel_accel):
+    """Tension t_i in every link from the tridiagonal system; Thomas algorithm, O(n).
+
+    When `reeling`, the last link's length is l(t) and its condition reads
+    q_n . (a_n - a_{n-1}) = l-ddot - l |w_n x q_n|^2 (docs/physics.md, section 8).
+    """
     n = Q.shape[0]
     for i in range(n):
         m_in = node_mass[i]  # node i-1 in 1-based numbering: the inboard end of link i
@@ -74,6 +75,8 @@ def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs
         else:
             lower[i] = 0.0
         rhs[i] = d
+    if reeling:
+        rhs[n - 1] += reel_accel
     # Forward elimination, back substitution (the matrix is negative definite: no pivoting needed).
     for i in range(1, n):
         ratio = lower[i] / diag[i - 1]
@@ -86,16 +89,22 @@ def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs
 
 @njit(cache=True, inline="always")
 def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work,
-          accel, d_omega, d_w, tension):
+          accel, d_omega, d_w, tension, reeling, reel_rate, reel_accel, density):
     """Accelerations of the vehicle (accel row 0) and of every node, body angular acceleration, link
-    angular accelerations and tensions, for the given state and inputs. Returns the fold indicator.
+    angular accelerations and tensions, for the given state and inputs. Returns the smallest joint
+    cosine and the anchor segment's tension.
 
-    `work` is the tuple of scratch arrays `make_work` allocates.
+    `work` is the tuple of scratch arrays `make_work` allocates. When `reeling`, the last link is paid
+    out at `reel_rate` (m/s) with `reel_accel` (m/s^2); cable of `density` (kg/m) joins its inboard
+    node at the drum's rim velocity (docs/physics.md, section 8).
     """
     pos, vel, force, tau, shear, lower, diag, upper, rhs, polar, polar_rate, axis, body_moment, \
         root_moment, scratch = work
     n = Q.shape[0]
     node_kinematics(r, v, Q, W, links, pos, vel)
+    if reeling:  # the drum end moves away from node n-1 along q_n at the payout rate
+        for a in range(3):
+            vel[n, a] += reel_rate * Q[n - 1, a]
     for k in range(n + 1):
         for a in range(3):
             force[k, a] = 0.0
@@ -113,6 +122,11 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
     anchor_tension = 0.0
     if scal[F.ANCHOR] != 0.0 and n > 0:
         anchor_tension = F.anchor_force(pos, vel, scal, force)
+    if reeling and reel_rate > 0.0:
+        # Paid-out cable joins node n-1 with the rim velocity -l-dot q_n (drum at rest): m-dot (u - v).
+        inflow = density * reel_rate
+        for a in range(3):
+            force[n - 1, a] += inflow * (-reel_rate * Q[n - 1, a] - vel[n - 1, a])
     worst_cos = 1.0
     if scal[F.TETHER_MODEL] == 0.0:
         worst_cos = geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch)
@@ -123,7 +137,8 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
         shear[i, 0] = (Q[i, 1] * tau[i, 2] - Q[i, 2] * tau[i, 1]) * inv_l
         shear[i, 1] = (Q[i, 2] * tau[i, 0] - Q[i, 0] * tau[i, 2]) * inv_l
         shear[i, 2] = (Q[i, 0] * tau[i, 1] - Q[i, 1] * tau[i, 0]) * inv_l
-    solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension)
+    solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension, reeling,
+                   reel_accel)
     # Newton on every node: m_k a_k = F_k - P_k + P_{k+1}, with P_i = t_i q_i + s_i.
     for k in range(n + 1):
         fx, fy, fz = force[k, 0], force[k, 1], force[k, 2]
@@ -148,6 +163,10 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
         d_w[i, 0] = Q[i, 1] * az - Q[i, 2] * ay
         d_w[i, 1] = Q[i, 2] * ax - Q[i, 0] * az
         d_w[i, 2] = Q[i, 0] * ay - Q[i, 1] * ax
+    if reeling:  # a lengthening link turns slower: l dw/dt = q x (a_n - a_{n-1}) - 2 l-dot w
+        coriolis = 2.0 * reel_rate / links[n - 1, F.LINK_LENGTH]
+        for a in range(3):
+            d_w[n - 1, a] -= coriolis * W[n - 1, a]
     # Rigid body: J dOmega/dt = M + gear moment + R^T (root-joint moment) - Omega x J Omega.
     mx = moment[0] + body_moment[0] + R[0, 0] * root_moment[0] + R[1, 0] * root_moment[1] \
         + R[2, 0] * root_moment[2]
@@ -233,45 +252,55 @@ def _views(y, n):
 
 @njit(cache=True, inline="always")
 def _state_rates(y, dy, n, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work, accel,
-                 tension):
-    """dy/dt for the flat state: (v, a_0, R hat(Omega), dOmega/dt, w x q, dw/dt)."""
+                 tension, reeling, reel_accel, density):
+    """dy/dt for the flat state: (v, a_0, R hat(Omega), dOmega/dt, w x q, dw/dt[, l-dot, l-ddot])."""
     r, v, R, omega, Q, W = _views(y, n)
     _, _, dR, d_omega, dQ, d_w = _views(dy, n)
+    reel_rate = y[18 + 6 * n + 1] if reeling else 0.0
     cos_t, _ = rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
-                     work, accel, d_omega, d_w, tension)
+                     work, accel, d_omega, d_w, tension, reeling, reel_rate, reel_accel, density)
     for a in range(3):
         dy[a] = v[a]
         dy[3 + a] = accel[0, a]
     _attitude_rate(R, omega, dR)
     _link_rate(Q, W, dQ)
+    if reeling:
+        dy[18 + 6 * n] = reel_rate
+        dy[18 + 6 * n + 1] = reel_accel
     return cos_t
 
 
-@njit(cache=True)
-def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear):
-    """One classical RK4 step of the flat state y (see state.py), then projection onto the manifold.
-
-    Returns the new flat state, a status code and the index it concerns.
-    """
+@njit(cache=True, inline="always")
+def _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reeling, reel_accel,
+         density, span_base, drag_per_length):
+    """Classical RK4 of the flat state, then projection; the reeling variant also carries (l, l-dot)
+    in the last two entries and sets the last link's length, drag and inboard mass at every stage."""
     size = y0.shape[0]
     n = (size - 18) // 6
     # A state that arrives broken is named as it is: one step later the NaN is everywhere.
     r0, v0, R0, o0, Q0, W0 = _views(y0, n)
     status, index = check_finite(r0, v0, R0, o0, Q0, W0)
+    if status == OK and reeling and not (math.isfinite(y0[size - 2]) and math.isfinite(y0[size - 1])):
+        status, index = NONFINITE_TETHER, n - 1
     if status != OK:
         return y0.copy(), status, index
+    if reeling:  # the last link's row and node n-1's mass follow l(t): work on copies
+        links = links.copy()
+        node_mass = node_mass.copy()
     work = make_work(n)
     accel = np.empty((n + 1, 3))
     tension = np.empty(n)
     k = np.empty(size)
     stage_y = y0.copy()
     y1 = y0.copy()
-    worst = 1.0
     for stage in range(4):
-        cos_t = _state_rates(stage_y, k, n, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
-                             work, accel, tension)
-        if cos_t < worst:
-            worst = cos_t
+        if reeling:
+            length = stage_y[size - 2]
+            links[n - 1, F.LINK_LENGTH] = length
+            links[n - 1, F.LINK_DRAG] = drag_per_length * length
+            node_mass[n - 1] = span_base + density * length
+        _state_rates(stage_y, k, n, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work,
+                     accel, tension, reeling, reel_accel, density)
         weight = dt / 6.0 if stage == 0 or stage == 3 else dt / 3.0
         h = 0.5 * dt if stage < 2 else dt
         for i in range(size):
@@ -281,9 +310,28 @@ def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gea
     status, index = check_finite(r_n, v_n, R_n, o_n, Q_n, W_n)
     if status == OK:
         project(R_n, Q_n, W_n)
-        if worst < _FOLD_COS:
-            status = FOLDED_JOINT
     return y1, status, index
+
+
+@njit(cache=True)
+def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear):
+    """One classical RK4 step of the flat state y (see state.py), then projection onto the manifold.
+
+    Returns the new flat state, a status code and the index it concerns.
+    """
+    return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, False, 0.0, 0.0,
+                0.0, 0.0)
+
+
+@njit(cache=True)
+def rk4_step_reeling(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reel_accel,
+                     density, span_base, drag_per_length):
+    """One RK4 step with the last link paid out or reeled in: y ends with (l, l-dot) and l-ddot =
+    `reel_accel` is held over the step. Node n-1 has mass span_base + density l, the last link the drag
+    drag_per_length l (docs/physics.md, section 8). Same returns as rk4_step.
+    """
+    return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, True, reel_accel,
+                density, span_base, drag_per_length)
 
 
 @njit(cache=True, inline="always")

@@ -17,21 +17,43 @@ from vehicle_model.forces import LINK_DAMPING, LINK_STIFFNESS
 # Below this sin(theta), theta/sin(theta) is evaluated by its series 1 + theta^2/6 (exact to round-off).
 _SMALL_ANGLE = 1e-4
 
+# The bending law is 0.5 k theta^2 up to FOLD_ONSET; beyond it the factor rho = theta / sin(theta) of
+# the moment -k rho (a x b) continues as its tangent line in cos(theta), so that the moment stays finite
+# and smooth through the fold at 180 deg (docs/physics.md, section 3). The law is C^1 in the moment.
+FOLD_ONSET = 2.0 * math.pi / 3.0
+_FOLD_COS = math.cos(FOLD_ONSET)
+_FOLD_SIN = math.sin(FOLD_ONSET)
+_FOLD_RHO = FOLD_ONSET / _FOLD_SIN
+# d rho / d cos(theta) at the onset: -(sin - theta cos) / sin^3.
+_FOLD_SLOPE = -(_FOLD_SIN - FOLD_ONSET * _FOLD_COS) / _FOLD_SIN**3
+
+
+def bending_energy_per_stiffness(theta: np.ndarray | float) -> np.ndarray:
+    """V(theta) / k of the bending law: theta^2 / 2, then the integral of the continued moment (J per N m)."""
+    theta = np.asarray(theta, dtype=float)
+    c = np.cos(theta)
+    beyond = 0.5 * FOLD_ONSET**2 + _FOLD_RHO * (_FOLD_COS - c) - 0.5 * _FOLD_SLOPE * (c - _FOLD_COS) ** 2
+    return np.where(theta <= FOLD_ONSET, 0.5 * theta**2, beyond)
+
 
 @njit(cache=True, inline="always")
 def _bend(ax, ay, az, bx, by, bz, k, c, dwx, dwy, dwz, out):
-    """Moment on the outer member b of a joint: -k theta e - c dw, e = (a x b)/|a x b|.
+    """Moment on the outer member b of a joint: -k rho (a x b) - c dw, rho = theta / sin theta up to
+    FOLD_ONSET (the moment -k theta e, e = (a x b)/|a x b|), its tangent line in cos theta beyond.
 
-    theta e = (theta / sin theta) (a x b) is smooth through the straight configuration.
-    Returns cos(theta) so that the caller can detect a joint folded back on itself.
+    theta / sin theta is smooth through the straight configuration, the continuation through the fold.
+    Returns cos(theta).
     """
     cx = ay * bz - az * by
     cy = az * bx - ax * bz
     cz = ax * by - ay * bx
     s = math.sqrt(cx * cx + cy * cy + cz * cz)
     cos_t = ax * bx + ay * by + az * bz
-    theta = math.atan2(s, cos_t)
-    ratio = 1.0 + theta * theta / 6.0 if s < _SMALL_ANGLE else theta / s
+    if cos_t < _FOLD_COS:
+        ratio = _FOLD_RHO + _FOLD_SLOPE * (cos_t - _FOLD_COS)
+    else:
+        theta = math.atan2(s, cos_t)
+        ratio = 1.0 + theta * theta / 6.0 if s < _SMALL_ANGLE else theta / s
     out[0] = -k * ratio * cx - c * dwx
     out[1] = -k * ratio * cy - c * dwy
     out[2] = -k * ratio * cz - c * dwz
@@ -43,7 +65,7 @@ def geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch):
     """Frame-invariant bending: energy 0.5 k theta^2 on the angle between neighbours.
 
     Joint 0 ties link 1 to the body down axis R e3; its damper acts on R Omega - w_1.
-    Returns the smallest cos(theta) over the joints that have a spring (for the fold check).
+    Returns the smallest cos(theta) over the joints that have a spring.
     """
     n = Q.shape[0]
     worst = 1.0
@@ -138,13 +160,13 @@ def paper_joint_moments(Q, W, links, epsilon, tau, polar, polar_rate, axis):
 
 
 def geometric_joint_energy(attitude: np.ndarray, Q: np.ndarray, stiffness: np.ndarray) -> float:
-    """0.5 sum_j k_j theta_j^2, joint 0 against the body down axis (J)."""
+    """sum_j k_j V(theta_j) (0.5 k theta^2 below FOLD_ONSET), joint 0 against the body down axis (J)."""
     if len(Q) == 0:
         return 0.0
     inner = np.vstack([attitude[:, 2][None, :], Q[:-1]])
     cross = np.linalg.norm(np.cross(inner, Q), axis=1)
     theta = np.arctan2(cross, np.einsum("ij,ij->i", inner, Q))
-    return float(0.5 * np.sum(stiffness * theta**2))
+    return float(np.sum(stiffness * bending_energy_per_stiffness(theta)))
 
 
 def paper_joint_energy(Q: np.ndarray, stiffness: np.ndarray, epsilon: float) -> float:

@@ -16,8 +16,12 @@ _STATUS_TEXT = {
     dynamics.NONFINITE_VEHICLE: "vehicle position or velocity is not finite (axis {index})",
     dynamics.NONFINITE_ATTITUDE: "vehicle attitude or body rates are not finite",
     dynamics.NONFINITE_TETHER: "link {link} direction or rate is not finite",
-    dynamics.FOLDED_JOINT: "a tether joint folded back on itself (angle reached 180 deg)",
 }
+
+
+def diverged(status: int, index: int, time: float) -> SimulationDiverged:
+    """The error for a kernel status code (dynamics.OK excluded)."""
+    return SimulationDiverged(_STATUS_TEXT[status].format(index=index, link=index + 1), time)
 
 
 class SimulationDiverged(RuntimeError):
@@ -96,7 +100,7 @@ class TetheredMulticopter:
         """One fixed RK4 step of length dt (s) with thrust f (N) and body moment M (N m) held constant.
 
         The wind is sampled once per step, at its midpoint. Raises SimulationDiverged when the new
-        state is not finite or a joint with a spring folds back on itself.
+        state is not finite.
         """
         moment = np.zeros(3) if moment is None else np.asarray(moment, dtype=float)
         if not (math.isfinite(thrust) and math.isfinite(dt) and dt > 0.0 and moment.shape == (3,)
@@ -106,17 +110,23 @@ class TetheredMulticopter:
         wind = self.wind_at(s.time + 0.5 * dt)
         if s.links != self.links:
             raise ValueError(f"state has {s.links} links, the model {self.links}")
+        if s.reeling:
+            raise ValueError("a reeling state (last link of varying length) steps with ReelingTether.step")
         y, status, index = dynamics.rk4_step(
             s.flat, float(dt), float(thrust), moment, wind, self._links,
             self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
         time = s.time + dt
         if status != dynamics.OK:
-            text = _STATUS_TEXT[status].format(index=index, link=index + 1)
-            raise SimulationDiverged(text, time)
+            raise diverged(status, index, time)
         return State.from_flat(y, self.links, time)
 
-    def accelerations(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None) -> dict:
-        """The right-hand side at s: node accelerations (n+1, 3), dOmega/dt (body), dw/dt (n, 3), tensions."""
+    def accelerations(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
+                      reel_acceleration: float = 0.0, density: float = 0.0) -> dict:
+        """The right-hand side at s: node accelerations (n+1, 3), dOmega/dt (body), dw/dt (n, 3), tensions.
+
+        For a reeling state (see vehicle_model.reeling) the model must be the one built for its current
+        last-link length; `reel_acceleration` is l-ddot and `density` the cable's kg/m.
+        """
         n = self.links
         if s.links != n:  # the compiled kernel does not bounds-check: a mismatch reads past the arrays
             raise ValueError(f"state has {s.links} links, the model {n}")
@@ -125,7 +135,8 @@ class TetheredMulticopter:
             s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
             float(thrust), np.zeros(3) if moment is None else np.asarray(moment, dtype=float),
             self.wind_at(s.time), self._links, self.node_mass, self._scalars, self._J, self._J_inv,
-            self._gear, self._work, accel, d_omega, d_w, tension)
+            self._gear, self._work, accel, d_omega, d_w, tension, s.reeling, s.reel_rate,
+            float(reel_acceleration), float(density))
         shear = self._work[4].copy()
         return {"node_accelerations": accel, "body_angular_acceleration": d_omega,
                 "link_angular_accelerations": d_w, "tensions": tension, "shear": shear,
@@ -159,6 +170,8 @@ class TetheredMulticopter:
     def node_velocities(self, s: State) -> np.ndarray:
         """(n+1, 3) NED velocities, row 0 the vehicle (m/s)."""
         rel = np.cross(s.link_rates, s.link_directions) * self.tether.link_length[:, None]
+        if s.reeling:  # the last link lengthens at the payout rate
+            rel[-1] += s.reel_rate * s.link_directions[-1]
         return np.vstack([s.velocity, s.velocity + np.cumsum(rel, axis=0)])
 
     def link_angles(self, s: State) -> np.ndarray:

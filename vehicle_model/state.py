@@ -12,9 +12,9 @@ import numpy as np
 _FIELDS = ("position", "velocity", "attitude", "body_rates", "link_directions", "link_rates")
 
 
-def flat_size(links: int) -> int:
-    """Length of the flat state vector for n links."""
-    return 18 + 6 * links
+def flat_size(links: int, reeling: bool = False) -> int:
+    """Length of the flat state vector for n links (plus l, l-dot of the last link when reeling)."""
+    return 18 + 6 * links + (2 if reeling else 0)
 
 
 class State:
@@ -26,19 +26,25 @@ class State:
     link_directions: row i is q_{i+1}, the unit vector from node i to node i+1 (NED), shape (n, 3).
     link_rates: row i is w_{i+1}, the link's angular velocity in NED, perpendicular to q, shape (n, 3).
     time: simulation time (s); `TetheredMulticopter.step` advances it.
+    reel: optional (l, l-dot): the last link's length (m) and payout rate (m/s) when the tether is paid
+        out and reeled in at its anchor end (vehicle_model.reeling); None for a fixed-length tether.
     """
 
     __slots__ = ("_links", "_y", "time")
 
     def __init__(self, position: np.ndarray, velocity: np.ndarray, attitude: np.ndarray,
                  body_rates: np.ndarray, link_directions: np.ndarray, link_rates: np.ndarray,
-                 time: float = 0.0) -> None:
+                 time: float = 0.0, reel: tuple[float, float] | None = None) -> None:
         q = np.asarray(link_directions, dtype=float)
         links = 0 if q.size == 0 else (q.shape[0] if q.ndim == 2 else -1)
         if links < 0:
             raise ValueError(f"State.link_directions must have shape (n, 3), got {q.shape}")
+        if reel is not None and links == 0:
+            raise ValueError("State.reel needs at least one link")
         self._links = links
-        self._y = np.zeros(flat_size(links))
+        self._y = np.zeros(flat_size(links, reel is not None))
+        if reel is not None:
+            self._y[-2:] = _as_array("reel", reel, (2,))
         self.position = position
         self.velocity = velocity
         self.attitude = attitude
@@ -64,6 +70,21 @@ class State:
     @property
     def links(self) -> int:
         return self._links
+
+    @property
+    def reeling(self) -> bool:
+        """True when the last link's length and payout rate are part of the state."""
+        return self._y.shape[0] == flat_size(self._links, True)
+
+    @property
+    def reel_length(self) -> float:
+        """Length of the last (anchor-end) link, m; only for a reeling state."""
+        return float(self._y[-2]) if self.reeling else float("nan")
+
+    @property
+    def reel_rate(self) -> float:
+        """Payout rate of the last link, m/s (positive pays out); 0 for a fixed-length tether."""
+        return float(self._y[-1]) if self.reeling else 0.0
 
     # Each property returns a view into the flat vector; each setter copies into it.
     @property
@@ -111,12 +132,12 @@ class State:
     @property
     def link_rates(self) -> np.ndarray:
         n = self._links
-        return self._y[18 + 3 * n:].reshape(n, 3)
+        return self._y[18 + 3 * n:18 + 6 * n].reshape(n, 3)
 
     @link_rates.setter
     def link_rates(self, value: np.ndarray) -> None:
         n = self._links
-        self._y[18 + 3 * n:] = _as_array("link_rates", value, (n, 3)).ravel()
+        self._y[18 + 3 * n:18 + 6 * n] = _as_array("link_rates", value, (n, 3)).ravel()
 
     def with_tether(self, link_directions: np.ndarray, link_rates: np.ndarray) -> State:
         """The same vehicle state with another tether (a snag shortens it, a break removes it)."""
@@ -128,7 +149,8 @@ class State:
 
     def __repr__(self) -> str:
         fields = ", ".join(f"{name}={getattr(self, name).tolist()!r}" for name in _FIELDS)
-        return f"State({fields}, time={self.time!r})"
+        reel = f", reel={(self.reel_length, self.reel_rate)!r}" if self.reeling else ""
+        return f"State({fields}, time={self.time!r}{reel})"
 
 
 def _as_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:

@@ -16,6 +16,16 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from vehicle_model.joints import FOLD_ONSET  # the law's one parameter; the law is written out below
+
+# Beyond FOLD_ONSET the bending energy is a quadratic in c = cos(theta) continuing 0.5 theta^2 with its
+# value, slope and curvature in c: f(c) = f0 + f1 (c - c0) + 0.5 f2 (c - c0)^2 (per unit stiffness).
+_C0 = float(np.cos(FOLD_ONSET))
+_S0 = float(np.sin(FOLD_ONSET))
+_F0 = 0.5 * FOLD_ONSET**2
+_F1 = -FOLD_ONSET / _S0  # d(theta^2/2)/dc = theta dtheta/dc = -theta / sin
+_F2 = (_S0 - FOLD_ONSET * _C0) / _S0**3  # d/dc of -theta / sin(theta)
+
 
 def skew(x: np.ndarray) -> np.ndarray:
     """hat(x) @ y == cross(x, y)."""
@@ -27,12 +37,26 @@ def angle(u: np.ndarray, v: np.ndarray) -> float:
     return float(np.arctan2(np.linalg.norm(np.cross(u, v)), u @ v))
 
 
+def bend_energy(theta: float) -> float:
+    """Bending energy per unit stiffness: 0.5 theta^2 up to FOLD_ONSET, then the quadratic in cos."""
+    if theta <= FOLD_ONSET:
+        return 0.5 * theta**2
+    dc = float(np.cos(theta)) - _C0
+    return _F0 + _F1 * dc + 0.5 * _F2 * dc * dc
+
+
 def angle_energy_gradient(u: np.ndarray, v: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
-    """Gradient of 0.5 k theta(u, v)^2 with respect to u and to v (u, v need not be unit vectors).
+    """Gradient of k bend_energy(theta(u, v)) with respect to u and to v (u, v need not be unit vectors).
 
     With s = |u x v|, c = u.v: d theta = (c ds - s dc) / (|u|^2 |v|^2); multiplying by theta makes
-    theta/s finite at s = 0, so the straight configuration is handled without a special case.
+    theta/s finite at s = 0, so the straight configuration is handled without a special case. Beyond
+    the onset the energy is a function of the normalised cosine, differentiated as such.
     """
+    nu, nv = float(np.linalg.norm(u)), float(np.linalg.norm(v))
+    cos_n = float(u @ v) / (nu * nv)
+    if cos_n < _C0:
+        slope = k * (_F1 + _F2 * (cos_n - _C0))
+        return slope * (v / (nu * nv) - cos_n * u / nu**2), slope * (u / (nu * nv) - cos_n * v / nv**2)
     cross = np.cross(u, v)
     s = float(np.linalg.norm(cross))
     c = float(u @ v)
@@ -55,6 +79,13 @@ class Chain:
     stiffness: np.ndarray  # (n,): joint 0 (root, body down axis to link 1), then joints 1..n-1
     damping: np.ndarray  # (n,)
     gravity: float
+    # Optional: the last node tied to `anchor` by a spring-damper that only pulls (NED point, N/m, N s/m).
+    anchor: np.ndarray | None = None
+    anchor_stiffness: float = 0.0
+    anchor_damping: float = 0.0
+    # Optional prescribed last-link length l(t) = l0 + rate t + accel t^2 / 2, cable of `density` (kg/m) on
+    # node n-1, whose mass is span_base + density l(t); paid-out cable arrives with velocity -l-dot q_n.
+    reel: tuple[float, float, float, float, float] | None = None  # (l0, rate, accel, density, span_base)
 
     @property
     def links(self) -> int:
@@ -64,13 +95,24 @@ class Chain:
     def masses(self) -> np.ndarray:
         return np.concatenate([[self.vehicle_mass], self.node_mass])
 
+    def reel_length(self, t: float) -> tuple[float, float, float]:
+        """(l, l-dot, l-ddot) of the last link at time t."""
+        l0, rate, accel, _, _ = self.reel
+        return l0 + rate * t + 0.5 * accel * t * t, rate + accel * t, accel
+
+    def masses_at(self, t: float) -> np.ndarray:
+        masses = self.masses
+        if self.reel is not None:
+            masses[-2] = self.reel[4] + self.reel[3] * self.reel_length(t)[0]
+        return masses
+
 
 def bending_energy(chain: Chain, P: np.ndarray, R: np.ndarray) -> float:
     """0.5 sum_j k_j theta_j^2 from the node positions P (n+1, 3) and the attitude R."""
     d = np.diff(P, axis=0)
-    energy = 0.5 * chain.stiffness[0] * angle(R[:, 2], d[0]) ** 2
+    energy = chain.stiffness[0] * bend_energy(angle(R[:, 2], d[0]))
     for j in range(1, chain.links):
-        energy += 0.5 * chain.stiffness[j] * angle(d[j - 1], d[j]) ** 2
+        energy += chain.stiffness[j] * bend_energy(angle(d[j - 1], d[j]))
     return energy
 
 
@@ -158,16 +200,31 @@ class MaximalModel:
     def pack(self, P, V, R, omega) -> np.ndarray:
         return np.concatenate([np.ravel(P), np.ravel(V), np.ravel(R), np.ravel(omega)])
 
-    def solve(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def solve(self, y: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Node accelerations (n+1, 3), body angular acceleration, Lagrange multipliers (n,)."""
         chain, n = self.chain, self.n
         P, V, R, omega = self.unpack(y)
+        masses = chain.masses_at(t)
         force = np.zeros((n + 1, 3))
-        force[:, 2] += chain.masses * chain.gravity
+        force[:, 2] += masses * chain.gravity
         force[0] -= self.thrust * R[:, 2]
         bend, bend_torque = bending_forces(chain, P, R)
         damp, damp_torque = damping_forces(chain, P, V, R, omega)
         force += bend + damp
+        if chain.anchor is not None:
+            gap = P[-1] - chain.anchor
+            dist = float(np.linalg.norm(gap))
+            pull = chain.anchor_stiffness * dist + chain.anchor_damping * float(gap @ V[-1]) / dist \
+                if dist > 0.0 else 0.0
+            if pull > 0.0:
+                force[-1] -= pull * gap / dist
+        lengths = chain.link_length.astype(float).copy()
+        rate = accel_l = 0.0
+        if chain.reel is not None:
+            lengths[-1], rate, accel_l = chain.reel_length(t)
+            if rate > 0.0:  # cable joining node n-1 at the rim velocity
+                u = -rate * (P[-1] - P[-2]) / np.linalg.norm(P[-1] - P[-2])
+                force[-2] += chain.reel[3] * rate * (u - V[-2])
         # KKT: M a - G^T lambda = F,  G a = -|dv|^2 - 2 alpha g' - alpha^2 g.
         d = np.diff(P, axis=0)
         dv = np.diff(V, axis=0)
@@ -176,11 +233,15 @@ class MaximalModel:
         for i in range(n):
             G[i, 3 * (i + 1):3 * (i + 2)] = d[i]
             G[i, 3 * i:3 * (i + 1)] = -d[i]
-        g = 0.5 * (np.sum(d * d, axis=1) - chain.link_length**2)
+        g = 0.5 * (np.sum(d * d, axis=1) - lengths**2)
         g_dot = np.sum(d * dv, axis=1)
         gamma = -np.sum(dv * dv, axis=1) - 2.0 * self.alpha * g_dot - self.alpha**2 * g
+        if chain.reel is not None:  # g = (|d|^2 - l^2)/2: g' = d.d' - l l', g'' = ... - l'^2 - l l''
+            g_dot[-1] -= lengths[-1] * rate
+            gamma[-1] = (-float(dv[-1] @ dv[-1]) + rate**2 + lengths[-1] * accel_l
+                         - 2.0 * self.alpha * g_dot[-1] - self.alpha**2 * g[-1])
         kkt = np.zeros((size + n, size + n))
-        kkt[:size, :size] = np.diag(self.mass_vector)
+        kkt[:size, :size] = np.diag(np.repeat(masses, 3))
         kkt[:size, size:] = -G.T
         kkt[size:, :size] = G
         solution = np.linalg.solve(kkt, np.concatenate([force.ravel(), gamma]))
@@ -191,7 +252,7 @@ class MaximalModel:
 
     def rhs(self, t: float, y: np.ndarray) -> np.ndarray:
         _, V, R, omega = self.unpack(y)
-        accel, d_omega, _ = self.solve(y)
+        accel, d_omega, _ = self.solve(y, t)
         return self.pack(V, accel, R @ skew(omega), d_omega)
 
     def tether_force_on_vehicle(self, y: np.ndarray) -> np.ndarray:
