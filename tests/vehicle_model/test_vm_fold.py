@@ -105,3 +105,31 @@ def test_through_the_fold_agrees_with_maximal_coordinates() -> None:
     print(f"fold vs maximal coordinates: {worst:.1e} m (widest joint {widest:.2f} deg)")
     assert widest > 179.5
     assert worst < 1e-6
+
+
+def test_a_tether_lying_folded_on_the_ground_is_lifted_without_a_stop() -> None:
+    """The field tether (20 links of 0.5 m) lies on the ground folded back on itself at joint 10 (179.95
+    degrees, which used to stop the simulation at once); the vehicle takes off to 3 m and lifts it. The
+    run goes on, and the fold opens as the tether is lifted off the ground."""
+    from vm_control import HoverPD
+
+    from vehicle_model import initial
+
+    tether = TetherParams(links=20, node_mass=0.015, link_length=0.5, stiffness=0.2, damping=0.1,
+                          root_stiffness=0.2, root_damping=0.0)
+    model = TetheredMulticopter(VehicleParams(), tether, Environment())
+    height = model.vehicle.gear_height
+    back = np.radians(179.95)
+    directions = [[math.sqrt(0.5**2 - (0.9 * height) ** 2), 0.0, 0.9 * height]] + [[1.0, 0.0, 0.0]] * 9 \
+        + [[math.cos(back), math.sin(back), 0.0]] * 10
+    s = initial.with_links([0.0, 0.0, -height], directions)
+    assert _joint_angles(s)[9] == pytest.approx(179.95, abs=1e-9)
+    control = HoverPD(model.total_mass(), model.vehicle.inertia, model.environment.gravity,
+                      np.array([0.0, 0.0, -3.0]))
+    for _ in range(6000):
+        thrust, moment = control(s.position, s.velocity, s.attitude, s.body_rates)
+        s = model.step(s, 1e-3, max(thrust, 0.0), moment)
+    print(f"lifted a folded tether: vehicle at {s.position.round(2)}, widest joint now "
+          f"{np.max(_joint_angles(s)):.1f} deg")
+    assert s.position[2] == pytest.approx(-3.0, abs=0.2)
+    assert np.max(_joint_angles(s)) < 150.0
