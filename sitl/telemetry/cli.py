@@ -259,6 +259,10 @@ def cmd_hz(args: argparse.Namespace, out: TextIO) -> int:
 # ---------------------------------------------------------------------------- record / replay
 def cmd_record(args: argparse.Namespace, out: TextIO) -> int:
     path = Path(args.file)
+    if path.suffix.lower() == ".mcap":
+        from sitl.telemetry.foxglove_cli import record_mcap  # the Foxglove SDK only for this format
+
+        return record_mcap(args, out)
     if path.exists() and not (args.force or args.append):
         raise SystemExit(f"error: {path} exists; use --append to add to it or --force to replace it")
     if not path.parent.is_dir():
@@ -395,7 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, help="stop after this many seconds")
     p.set_defaults(func=cmd_hz)
 
-    p = sub.add_parser("record", help="write every sample with its key and time to a JSON Lines file")
+    p = sub.add_parser("record", help="write every sample with its key and time to a JSON Lines file "
+                                      "(MCAP with Foxglove schemas when FILE ends in .mcap)")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--key-expr", default=ALL_KEYS, type=key_expression,
                    help=f"what to record (default {ALL_KEYS})")
@@ -424,7 +429,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baud", type=int, default=57600, help="serial links only")
     p.set_defaults(func=cmd_mirror)
 
-    for name in ("list", "echo", "get", "hz", "record", "replay", "mirror"):
+    from sitl.telemetry.foxglove_cli import add_foxglove_parser
+
+    add_foxglove_parser(sub)
+
+    for name in ("list", "echo", "get", "hz", "record", "replay", "mirror", "foxglove"):
         add_zenoh_arguments(sub.choices[name])
     return parser
 
