@@ -88,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--vehicle", default="drone1", help="vehicle name in the Zenoh keys (default drone1)")
     ap.add_argument("--dashboard-port", type=int, default=8050, help="HTTP port of the live dashboard")
     ap.add_argument("--no-dashboard", action="store_true", help="do not start the web dashboard")
+    ap.add_argument("--foxglove-port", type=int, default=8765, help="live Foxglove WebSocket port")
+    ap.add_argument("--no-foxglove", action="store_true", help="do not start the live Foxglove server")
     ap.add_argument("--seed", type=int, default=0, help="seed of the simulation's random sources")
     ap.add_argument(
         "--duration", type=float, default=0.0, help="stop everything after this many wall seconds"
@@ -150,6 +152,9 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
                 ("dashboard", [*python, "dashboard", "--port", str(args.dashboard_port), "--connect",
                                args.zenoh, "--vehicle", args.vehicle, "--log-level", "WARNING"])
             )
+        if not args.no_foxglove:
+            children.append(("foxglove server", [*python, "telemetry", "--log-level", "WARNING", "foxglove",
+                                                 "--port", str(args.foxglove_port), "--connect", args.zenoh]))
     return children
 
 
@@ -175,6 +180,8 @@ def connection_help(args: argparse.Namespace) -> str:
         lines.append(f"  Dashboard      : http://127.0.0.1:{args.dashboard_port}")
     elif not args.no_zenoh and not args.no_dashboard:
         lines.append("  Dashboard      : not installed (pip install 'tethersim[dashboard]', or make run)")
+    if not args.no_zenoh and not args.no_foxglove:
+        lines.append(f"  Foxglove       : ws://127.0.0.1:{args.foxglove_port}   (Foxglove: Open connection)")
     lines.append("Ctrl-C stops everything.")
     return "\n".join(lines)
 

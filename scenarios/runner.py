@@ -173,6 +173,10 @@ def run(
     metrics = judge.metrics(rec) if len(rec) else {}
     passed = all(v.passed for v in verdicts) and len(rec) > 0
     paths["timeseries"] = report.write_timeseries(rec, out / "timeseries.csv")
+    if len(rec):
+        flight = _write_flight_mcap(scenario, rec, out / "flight.mcap")
+        if flight is not None:
+            paths["mcap"] = flight
     figures: dict[str, Path] = {}
     if (scenario.output.plots if plots is None else plots) and len(rec) > 1:
         from scenarios import plots as figures_module
@@ -216,6 +220,23 @@ def run(
         paths,
         document,
     )
+
+
+def _write_flight_mcap(scenario: Scenario, rec: Recording, path: Path) -> Path | None:
+    """flight.mcap for Foxglove (scenarios/flight_mcap.py); a file that cannot be written is a warning."""
+    from scenarios.flight_mcap import flight_messages
+    from sitl.geodesy import Geodetic, LocalFrame
+    from sitl.telemetry.foxglove_sink import write_mcap
+
+    config = scenario.sim_config()
+    home = config.home
+    frame = LocalFrame(Geodetic(home.latitude_deg, home.longitude_deg, home.altitude_m))
+    try:
+        write_mcap(path, flight_messages(rec, frame, config.vehicle_name))
+    except (OSError, RuntimeError) as exc:
+        log.warning("could not write %s: %s", path, exc)
+        return None
+    return path
 
 
 def describe(result: Result) -> str:

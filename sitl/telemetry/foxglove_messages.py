@@ -275,10 +275,16 @@ def tether_state(truth: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
-def truth_messages(vehicle: str, truth: Mapping[str, Any], stamp_ns: int) -> list[Outgoing]:
-    """Everything Foxglove shows of one truth sample (`tethersim.truth.state/1`)."""
+def truth_messages(
+    vehicle: str, truth: Mapping[str, Any], stamp_ns: int, verbatim: bool = True
+) -> list[Outgoing]:
+    """Everything Foxglove shows of one truth sample (`tethersim.truth.state/1`).
+
+    `verbatim` adds the payload itself on `/<vehicle>/truth/state`; a caller whose dict holds only
+    some of the schema's fields (a scenario's recording) leaves it out.
+    """
     base = f"/{vehicle}"
-    out = [Outgoing(f"{base}/truth/state", dict(truth), truth_schema())]
+    out = [Outgoing(f"{base}/truth/state", dict(truth), truth_schema())] if verbatim else []
     position = _vector(truth.get("position"))
     attitude = truth.get("attitude_quaternion")
     pose = None

@@ -86,6 +86,17 @@ def open_mcap_file(path: Path, overwrite: bool) -> tuple[FoxgloveChannels, foxgl
     return channels, writer
 
 
+def write_mcap(path: Path, batches: Iterable[tuple[int, list[Outgoing]]]) -> FoxgloveChannels:
+    """A whole MCAP file from (log time ns, messages) batches; an existing file is replaced."""
+    channels, writer = open_mcap_file(path, overwrite=True)
+    try:
+        for log_time_ns, items in batches:
+            channels.log(items, log_time_ns)
+    finally:
+        writer.close()
+    return channels
+
+
 def start_live_server(host: str, port: int, name: str = "tethersim") -> tuple[FoxgloveChannels, Any]:
     """Channels served live by the Foxglove SDK's WebSocket server on host:port."""
     channels = FoxgloveChannels()

@@ -1,0 +1,88 @@
+"""A run's recording as Foxglove messages, for the `flight.mcap` beside `timeseries.csv`. Pure.
+
+Both runners (direct and sitl) end with a `Recording`; each of its rows is put in the shape of the
+physics server's truth payload (the fields the Foxglove conversion reads) and handed to the same
+conversion the live tools use (`sitl/telemetry/foxglove_messages.py`), so a scenario's file shows
+the same 3D tether, pose and plots as a live recording. Every row also goes out whole, NED and
+degrees as in the CSV, on `/<vehicle>/timeseries`. Log times are simulation time (0 = the run's start).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+
+import numpy as np
+
+from scenarios.recording import Recording
+from sitl.geodesy import LocalFrame
+from sitl.telemetry.foxglove_messages import JsonSchema, Outgoing, truth_messages
+
+
+def timeseries_schema(rec: Recording) -> JsonSchema:
+    """The JSON Schema of a `/<vehicle>/timeseries` row: every CSV column (null: NaN in the CSV)."""
+    properties: dict = {name: {"type": ["number", "null"]} for name in rec.names}
+    properties["mode"] = {"type": "string"}
+    document = {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "tethersim.scenario.timeseries",
+        "description": "One row of a scenario's timeseries.csv (docs/scenarios.md): NED, SI, angles in deg.",
+        "type": "object",
+        "required": [*rec.names, "mode"],
+        "properties": properties,
+    }
+    return JsonSchema("tethersim.scenario.timeseries", json.dumps(document).encode())
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def truth_view(
+    names: list[str],
+    row: np.ndarray,
+    nodes: np.ndarray,
+    theta_deg: np.ndarray,
+    frame: LocalFrame,
+    vehicle: str,
+) -> dict:
+    """One recording row in the fields of `tethersim.truth.state/1` that the Foxglove conversion reads."""
+    column = {name: float(row[i]) for i, name in enumerate(names)}
+    present = nodes[~np.isnan(nodes).any(axis=1)]
+    angles = [math.radians(a) for a in theta_deg if math.isfinite(a)]
+    position = [column["north"], column["east"], column["down"]]
+    where = frame.to_geodetic(*position)
+    return {
+        "vehicle": vehicle,
+        "time": column["time"],
+        "position": position,
+        "attitude_quaternion": [column["q_w"], column["q_x"], column["q_y"], column["q_z"]],
+        "geodetic": {
+            "latitude_deg": where.latitude_deg,
+            "longitude_deg": where.longitude_deg,
+            "altitude_m": where.altitude_m,
+        },
+        "tether": {
+            "attached": len(angles) > 0,
+            "links": len(angles),
+            "nodes": present.tolist(),
+            "link_angles_rad": angles,
+            "tension_at_vehicle": [column["tension_north"], column["tension_east"], column["tension_down"]],
+            "anchored": False,
+        },
+    }
+
+
+def flight_messages(rec: Recording, frame: LocalFrame, vehicle: str) -> Iterator[tuple[int, list[Outgoing]]]:
+    """(log time ns, messages) of every row, in time order."""
+    schema = timeseries_schema(rec)
+    rows, nodes, theta = rec.array, rec.nodes, rec.theta  # each built once: they are copies
+    for index in range(len(rec)):
+        stamp_ns = round(float(rows[index, 0]) * 1e9)
+        truth = truth_view(rec.names, rows[index], nodes[index], theta[index], frame, vehicle)
+        messages = truth_messages(vehicle, truth, stamp_ns, verbatim=False)
+        row = {name: _finite(v) for name, v in zip(rec.names, rows[index], strict=True)}
+        row["mode"] = rec.modes[index]
+        messages.append(Outgoing(f"/{vehicle}/timeseries", row, schema))
+        yield stamp_ns, messages
