@@ -139,7 +139,10 @@ def mavlink_schema(message_name: str) -> JsonSchema:
     return JsonSchema("tethersim.mavlink", _schema_file("mavlink_message.json"))
 
 
-_XYZ = {"type": "object", "properties": {axis: {"type": "number"} for axis in ("north", "east", "down")}}
+_XYZ = {
+    "type": "object",
+    "properties": {axis: {"type": ["number", "null"]} for axis in ("north", "east", "down")},
+}
 TETHER_STATE_SCHEMA = JsonSchema(
     "tethersim.tether.state",
     json.dumps(
@@ -149,9 +152,9 @@ TETHER_STATE_SCHEMA = JsonSchema(
             "description": "The tether of one truth sample, for plots: NED, N, degrees. Null: not defined.",
             "type": "object",
             "properties": {
-                "time": {"type": "number", "description": "simulation time, s"},
+                "time": {"type": ["number", "null"], "description": "simulation time, s"},
                 "attached": {"type": "boolean"},
-                "links": {"type": "integer"},
+                "links": {"type": ["integer", "null"]},
                 "length_m": {"type": ["number", "null"]},
                 "tension_at_vehicle": {**_XYZ, "description": "force of the tether on the vehicle, NED, N"},
                 "tension_at_vehicle_n": {"type": ["number", "null"], "description": "its magnitude, N"},

@@ -13,6 +13,9 @@ import urllib.request
 import pytest
 from stack_procs import ROOT, free_port
 
+sys.path.insert(0, str(ROOT / "tests" / "telemetry"))
+from foxglove_readers import FoxgloveClient, protobuf_class
+
 pytestmark = pytest.mark.integration
 
 
@@ -33,6 +36,8 @@ def launch(*extra: str) -> subprocess.Popen:
         "--status-interval",
         "0.2",
         "--dashboard-port",
+        str(free_port(socket.SOCK_STREAM)),
+        "--foxglove-port",
         str(free_port(socket.SOCK_STREAM)),
         *extra,
     ]
@@ -89,6 +94,23 @@ def dashboard_answers(address: str, timeout: float) -> bool:
     return False
 
 
+def assert_foxglove_streams_the_tether(address: str) -> None:
+    """The printed Foxglove address serves the physics server's tether as SceneUpdates, and MAVLink."""
+    client = FoxgloveClient(address, timeout=30.0)
+    try:
+        scene = client.channel("/drone1/tether/scene", 30.0)
+        topics = [c["topic"] for c in client.channels.values()]
+        assert scene is not None, f"no tether channel; channels: {topics}"
+        assert client.channel("/drone1/mavlink/HEARTBEAT", 30.0) is not None  # the mirror's MAVLink too
+        decode = protobuf_class(scene["schemaName"], scene["schema"]).FromString
+        received = client.messages(client.subscribe(scene["id"]), 1, 30.0)
+        assert received, "no SceneUpdate in 30 s"
+        tether = next(e for e in decode(received[0][1]).entities if e.id == "drone1/tether")
+        assert len(tether.lines[0].points) == 21  # the default field tether: 20 links
+    finally:
+        client.close()
+
+
 def test_up_shows_status_and_ctrl_c_stops_every_child():
     zenoh = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     proc = launch("--zenoh", zenoh)
@@ -100,9 +122,12 @@ def test_up_shows_status_and_ctrl_c_stops_every_child():
             proc, r"sim\s+\d+\.\d s\s+x\d+\.\d real time\s+AUTO_LOITER\s+disarmed\s+alt\s+-?\d", 90, lines
         )
         children = pids(lines)
-        assert set(children) == {"physics server", "autopilot", "telemetry mirror", "dashboard"}
+        expected = {"physics server", "autopilot", "telemetry mirror", "dashboard", "foxglove server"}
+        assert set(children) == expected
         address = next(m.group(1) for line in lines if (m := re.search(r"Dashboard\s+: (http://\S+)", line)))
         assert dashboard_answers(address, timeout=30.0), f"nothing serves the dashboard at {address}"
+        foxglove = next(m.group(1) for line in lines if (m := re.search(r"Foxglove\s+: (ws://\S+)", line)))
+        assert_foxglove_streams_the_tether(foxglove)
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
         assert proc.returncode == 0, out

@@ -17,6 +17,9 @@ from pymavlink import mavutil
 
 from scenarios import Scenario, run
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from flight_checks import check_flight_mcap
+
 ROOT = Path(__file__).resolve().parents[2]
 HOVER = ROOT / "scenarios" / "library" / "hover.toml"
 
@@ -71,6 +74,12 @@ def test_the_flight_log_is_a_tlog_pymavlink_reads(two_hovers) -> None:
     assert {400, 22, 176} <= acks  # arm, takeoff, set mode (hold, land), all accepted
     assert 4 in modes  # AUTO (takeoff, loiter, land)
     assert log.timestamp > 1e9  # wall-clock stamps, as MAVProxy writes them
+
+
+@pytest.mark.integration
+def test_the_run_leaves_a_flight_mcap_of_its_time_series(two_hovers) -> None:
+    first, _, _ = two_hovers
+    check_flight_mcap(first, "drone1")
 
 
 @pytest.mark.integration
