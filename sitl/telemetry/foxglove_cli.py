@@ -55,13 +55,25 @@ def record_mcap(args: argparse.Namespace, out: TextIO) -> int:
                 channels.log_sample(key, payload, unix_ns(t))
                 received += 1
         finally:
-            writer.close()
+            finished = _close(writer, path)
+    if not finished:
+        return 1
     print(
         f"recorded {received} samples ({channels.messages} messages on {len(channels.topics)} channels, "
         f"{channels.skipped} not JSON) to {path}",
         file=sys.stderr,
     )
     return 0
+
+
+def _close(writer, path: Path) -> bool:
+    """Finish the file; a full disk is an error message, and what was written before it stays readable."""
+    try:
+        writer.close()
+    except OSError as exc:
+        print(f"error: could not finish {path}: {exc}", file=sys.stderr)
+        return False
+    return True
 
 
 def serve(args: argparse.Namespace, out: TextIO) -> int:

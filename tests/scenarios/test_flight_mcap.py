@@ -33,3 +33,11 @@ def test_a_direct_run_writes_flight_mcap(tmp_path: Path) -> None:
     check_flight_mcap(tmp_path, "drone1")
     first_strip = read_mcap(tmp_path / "flight.mcap").messages["/drone1/tether/scene"][0][1]
     assert len(first_strip.entities[0].lines[0].points) == 3  # the paper's two links: three nodes
+
+
+def test_an_unwritable_flight_mcap_is_a_warning_and_the_run_stands(tmp_path: Path, caplog) -> None:
+    (tmp_path / "flight.mcap").mkdir()  # in the way: the file cannot be created
+    result = run(Scenario.from_dict(SHORT_HOVER), tmp_path, progress=False, plots=False)
+    assert result.passed and "mcap" not in result.paths
+    assert (tmp_path / "timeseries.csv").is_file() and (tmp_path / "summary.json").is_file()
+    assert any("flight.mcap" in r.getMessage() and r.levelname == "WARNING" for r in caplog.records)

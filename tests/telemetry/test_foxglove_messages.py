@@ -130,3 +130,20 @@ def test_mavlink_channels_carry_the_message_schema_and_other_json_keeps_its_key(
     [free] = fm.sample_messages("tethersim/d1/status", {"up": True}, 0)
     assert free.topic == "/d1/status" and free.schema is fm.SCHEMALESS
     assert fm.sample_messages("tethersim/d1/truth/state", "not an object", 0) == []
+
+
+def test_payloads_that_are_not_json_objects_are_skipped_and_nan_goes_out_as_null(tmp_path):
+    from foxglove_readers import read_mcap
+
+    from sitl.telemetry.foxglove_sink import open_mcap_file
+
+    path = tmp_path / "odd.mcap"
+    channels, writer = open_mcap_file(path, overwrite=False)
+    assert channels.log_sample("tethersim/d1/mavlink/HEARTBEAT", b"\xff\x00binary", 1) == 0
+    assert channels.log_sample("tethersim/d1/mavlink/HEARTBEAT", b"plain text", 2) == 0
+    assert channels.log_sample("tethersim/d1/mavlink/HEARTBEAT", b"[1, 2]", 3) == 0
+    assert channels.log_sample("tethersim/d1/status", b'{"value": NaN}', 4) == 1
+    writer.close()
+    assert channels.skipped == 3
+    mcap = read_mcap(path)
+    assert mcap.messages == {"/d1/status": [(4, {"value": None})]}
