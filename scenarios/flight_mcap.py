@@ -4,20 +4,23 @@ Both runners (direct and sitl) end with a `Recording`; each of its rows is put i
 physics server's truth payload (the fields the Foxglove conversion reads) and handed to the same
 conversion the live tools use (`sitl/telemetry/foxglove_messages.py`), so a scenario's file shows
 the same 3D tether, pose and plots as a live recording. Every row also goes out whole, NED and
-degrees as in the CSV, on `/<vehicle>/timeseries`. Log times are simulation time (0 = the run's start).
+degrees as in the CSV, on `/<vehicle>/timeseries`. In sitl mode the autopilot's MAVLink, as the
+runner's ground station received it, goes on `/<vehicle>/mavlink/<MSG>` as a mirror would publish it,
+put on the simulated clock by its time_boot_ms (scenarios/gcs.py). Log times are simulation time.
 """
 
 from __future__ import annotations
 
+import heapq
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 
 import numpy as np
 
 from scenarios.recording import Recording
 from sitl.geodesy import LocalFrame
-from sitl.telemetry.foxglove_messages import JsonSchema, Outgoing, truth_messages
+from sitl.telemetry.foxglove_messages import JsonSchema, Outgoing, mavlink_messages, truth_messages
 
 
 def timeseries_schema(rec: Recording) -> JsonSchema:
@@ -74,8 +77,20 @@ def truth_view(
     }
 
 
-def flight_messages(rec: Recording, frame: LocalFrame, vehicle: str) -> Iterator[tuple[int, list[Outgoing]]]:
-    """(log time ns, messages) of every row, in time order."""
+def flight_messages(
+    rec: Recording, frame: LocalFrame, vehicle: str, mavlink: Iterable[tuple[int, str, dict]] = ()
+) -> Iterator[tuple[int, list[Outgoing]]]:
+    """(log time ns, messages) of every row and every (simulated time us, name, payload) MAVLink
+    message (sitl mode's ground station), merged in time order."""
+    rows = _row_messages(rec, frame, vehicle)
+    stamped = (
+        (usec * 1000, mavlink_messages(vehicle, name, payload, usec * 1000))
+        for usec, name, payload in mavlink
+    )
+    return heapq.merge(rows, stamped, key=lambda batch: batch[0])
+
+
+def _row_messages(rec: Recording, frame: LocalFrame, vehicle: str) -> Iterator[tuple[int, list[Outgoing]]]:
     schema = timeseries_schema(rec)
     rows, nodes, theta = rec.array, rec.nodes, rec.theta  # each built once: they are copies
     for index in range(len(rec)):

@@ -174,7 +174,7 @@ def run(
     passed = all(v.passed for v in verdicts) and len(rec) > 0
     paths["timeseries"] = report.write_timeseries(rec, out / "timeseries.csv")
     if len(rec):
-        flight = _write_flight_mcap(scenario, rec, out / "flight.mcap")
+        flight = _write_flight_mcap(scenario, rec, out / "flight.mcap", getattr(outcome, "mavlink", []))
         if flight is not None:
             paths["mcap"] = flight
     figures: dict[str, Path] = {}
@@ -222,7 +222,7 @@ def run(
     )
 
 
-def _write_flight_mcap(scenario: Scenario, rec: Recording, path: Path) -> Path | None:
+def _write_flight_mcap(scenario: Scenario, rec: Recording, path: Path, mavlink: list) -> Path | None:
     """flight.mcap for Foxglove (scenarios/flight_mcap.py); a file that cannot be written is a warning."""
     from scenarios.flight_mcap import flight_messages
     from sitl.geodesy import Geodetic, LocalFrame
@@ -232,7 +232,7 @@ def _write_flight_mcap(scenario: Scenario, rec: Recording, path: Path) -> Path |
     home = config.home
     frame = LocalFrame(Geodetic(home.latitude_deg, home.longitude_deg, home.altitude_m))
     try:
-        write_mcap(path, flight_messages(rec, frame, config.vehicle_name))
+        write_mcap(path, flight_messages(rec, frame, config.vehicle_name, mavlink))
     except (OSError, RuntimeError) as exc:
         log.warning("could not write %s: %s", path, exc)
         return None

@@ -50,6 +50,7 @@ class SitlRun:
     events: list[tuple[float, str]] = field(default_factory=list)
     extra: dict = field(default_factory=dict)
     paths: dict[str, Path] = field(default_factory=dict)
+    mavlink: list[tuple[int, str, dict]] = field(default_factory=list)  # GroundStation.stamped
 
 
 def next_due(due_us: int, interval_us: int, now_us: int) -> int:
@@ -384,4 +385,6 @@ def run_sitl(
     }
     if missing:
         log.warning("%d truth samples did not arrive: the time series has gaps", missing)
-    return SitlRun(recording, timeline, error, server.rates.truth_hz, list(timeline.events), extra, paths)
+    return SitlRun(
+        recording, timeline, error, server.rates.truth_hz, list(timeline.events), extra, paths, gcs.stamped
+    )

@@ -21,7 +21,26 @@ def csv_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def check_flight_mcap(out: Path, vehicle: str) -> None:
+def check_estimate_follows_truth(mcap, vehicle: str) -> None:
+    """The autopilot's GLOBAL_POSITION_INT, put on the simulated clock, rises and falls with the truth.
+
+    The estimate's altitude sits a constant offset from the truth (its origin is the first, noisy GPS
+    fix, as PX4's is); what a wrong clock would show is that offset changing through the climb and the
+    descent: half a second off spreads it by about 0.4 m in the library's hover; aligned, under 0.1 m.
+    """
+    truth = mcap.messages[f"/{vehicle}/location/truth"]
+    stamps = np.array([stamp for stamp, _ in truth])
+    offsets = []
+    for stamp, fix in mcap.messages[f"/{vehicle}/location/estimate"]:
+        nearest = truth[int(np.clip(np.searchsorted(stamps, stamp), 0, len(truth) - 1))][1]
+        offsets.append(fix.altitude - nearest.altitude)
+    assert len(offsets) > 100
+    assert abs(float(np.median(offsets))) < 2.0, f"estimate {np.median(offsets):.2f} m from the truth"
+    spread = float(np.percentile(offsets, 99) - np.percentile(offsets, 1))
+    assert spread < 0.3, f"the estimate-truth offset varies by {spread:.2f} m: the clocks disagree"
+
+
+def check_flight_mcap(out: Path, vehicle: str, with_mavlink: bool = False) -> None:
     """What every run's flight.mcap must satisfy, whichever mode wrote it."""
     rows = csv_rows(out / "timeseries.csv")
     mcap = read_mcap(out / "flight.mcap")
@@ -33,7 +52,16 @@ def check_flight_mcap(out: Path, vehicle: str) -> None:
         f"/{vehicle}/tether/state": "tethersim.tether.state",
         f"/{vehicle}/timeseries": "tethersim.scenario.timeseries",
     }
-    assert {topic: name for topic, (name, _) in mcap.schemas.items()} == expected
+    found = {topic: name for topic, (name, _) in mcap.schemas.items()}
+    assert {topic: found.get(topic) for topic in expected} == expected
+    mavlink = {topic for topic in found if topic not in expected}
+    if not with_mavlink:
+        assert not mavlink, mavlink
+    else:
+        assert {f"/{vehicle}/mavlink/HEARTBEAT", f"/{vehicle}/mavlink/ATTITUDE"} <= mavlink
+        assert found[f"/{vehicle}/location/estimate"] == "foxglove.LocationFix"
+        assert all(t.startswith(f"/{vehicle}/mavlink/") for t in mavlink - {f"/{vehicle}/location/estimate"})
+        check_estimate_follows_truth(mcap, vehicle)
     for topic in expected:
         assert mcap.counts[topic] == len(rows) == len(mcap.messages[topic]), topic
     series = mcap.messages[f"/{vehicle}/timeseries"]

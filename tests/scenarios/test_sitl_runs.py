@@ -79,7 +79,7 @@ def test_the_flight_log_is_a_tlog_pymavlink_reads(two_hovers) -> None:
 @pytest.mark.integration
 def test_the_run_leaves_a_flight_mcap_of_its_time_series(two_hovers) -> None:
     first, _, _ = two_hovers
-    check_flight_mcap(first, "drone1")
+    check_flight_mcap(first, "drone1", with_mavlink=True)
 
 
 @pytest.mark.integration
