@@ -17,10 +17,12 @@ import math
 from collections.abc import Iterable, Iterator
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
 from scenarios.recording import Recording
 from sitl.geodesy import LocalFrame
 from sitl.telemetry.foxglove_messages import JsonSchema, Outgoing, mavlink_messages, truth_messages
+from sitl.telemetry.mavlink_json import message_payload
 
 
 def timeseries_schema(rec: Recording) -> JsonSchema:
@@ -78,16 +80,26 @@ def truth_view(
 
 
 def flight_messages(
-    rec: Recording, frame: LocalFrame, vehicle: str, mavlink: Iterable[tuple[int, str, dict]] = ()
+    rec: Recording, frame: LocalFrame, vehicle: str, mavlink: Iterable[tuple[int, float, bytes]] = ()
 ) -> Iterator[tuple[int, list[Outgoing]]]:
-    """(log time ns, messages) of every row and every (simulated time us, name, payload) MAVLink
-    message (sitl mode's ground station), merged in time order."""
-    rows = _row_messages(rec, frame, vehicle)
-    stamped = (
-        (usec * 1000, mavlink_messages(vehicle, name, payload, usec * 1000))
-        for usec, name, payload in mavlink
+    """(log time ns, messages) of every row and of every MAVLink packet the ground station kept
+    (simulated time us, receive time, packet: sitl mode), merged in time order."""
+    return heapq.merge(
+        _row_messages(rec, frame, vehicle), _mavlink_messages(mavlink, vehicle), key=lambda batch: batch[0]
     )
-    return heapq.merge(rows, stamped, key=lambda batch: batch[0])
+
+
+def _mavlink_messages(
+    packets: Iterable[tuple[int, float, bytes]], vehicle: str
+) -> Iterator[tuple[int, list[Outgoing]]]:
+    parser = mavlink.MAVLink(None)
+    for usec, received, packet in packets:
+        try:
+            msg = parser.decode(bytearray(packet))
+        except mavlink.MAVError:  # it parsed once; a packet that does not now is left out, not fatal
+            continue
+        payload = message_payload(msg.to_dict(), received, msg.get_srcSystem(), msg.get_srcComponent())
+        yield usec * 1000, mavlink_messages(vehicle, msg.get_type(), payload, usec * 1000)
 
 
 def _row_messages(rec: Recording, frame: LocalFrame, vehicle: str) -> Iterator[tuple[int, list[Outgoing]]]:

@@ -25,8 +25,6 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.telemetry.mavlink_json import message_payload
-
 AUTOPILOT = (1, 1)  # system, component
 GCS_SYSTEM, GCS_COMPONENT = 255, 190
 MODE_NAMES = {
@@ -88,8 +86,9 @@ class GroundStation:
         self.estimate_usec = -1  # stamp of the latest GLOBAL_POSITION_INT
         # its latitude, longitude (deg), altitude (m AMSL) and altitude above the autopilot's home (m)
         self.estimate = (math.nan, math.nan, math.nan, math.nan)
-        # (simulated time us, message name, mirror-style payload) of every autopilot message, for flight.mcap
-        self.stamped: list[tuple[int, str, dict]] = []
+        # (simulated time us, receive time, packet) of every autopilot message, for flight.mcap: the
+        # packet, not the decoded message, so a long run keeps megabytes, not hundreds
+        self.stamped: list[tuple[int, float, bytes]] = []
 
     # ---- raw traffic --------------------------------------------------------------------
     def _log(self, packet: bytes) -> None:
@@ -140,9 +139,7 @@ class GroundStation:
         stamp = getattr(msg, "time_boot_ms", None)
         if stamp is not None:
             self.last_stamp_usec = self.first_frame_usec + int(stamp) * 1000
-        self.stamped.append(
-            (self.last_stamp_usec, kind, message_payload(msg.to_dict(), time.time(), *AUTOPILOT))
-        )
+        self.stamped.append((self.last_stamp_usec, time.time(), bytes(msg.get_msgbuf())))
         if kind == "HEARTBEAT":
             if stamp is None and self.last_stamp_usec == self._stamp_at_last_heartbeat:
                 self.keepalives += 1  # no stamped message since the last heartbeat: a wall-clock keep-alive

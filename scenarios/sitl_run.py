@@ -50,7 +50,7 @@ class SitlRun:
     events: list[tuple[float, str]] = field(default_factory=list)
     extra: dict = field(default_factory=dict)
     paths: dict[str, Path] = field(default_factory=dict)
-    mavlink: list[tuple[int, str, dict]] = field(default_factory=list)  # GroundStation.stamped
+    mavlink: list[tuple[int, float, bytes]] = field(default_factory=list)  # GroundStation.stamped
 
 
 def next_due(due_us: int, interval_us: int, now_us: int) -> int:
