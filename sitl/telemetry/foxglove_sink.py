@@ -55,8 +55,8 @@ class FoxgloveChannels:
     def log(self, items: Iterable[Outgoing], log_time_ns: int) -> None:
         for item in items:
             message = item.message
-            if isinstance(message, dict):  # strict JSON: a NaN that came in as the literal goes out as null
-                message = json.dumps(json_value(message), allow_nan=False, separators=(",", ":")).encode()
+            if isinstance(message, dict):
+                message = strict_json(message)
             self._channel(item).log(message, log_time=log_time_ns)
             self.messages += 1
 
@@ -73,6 +73,16 @@ class FoxgloveChannels:
     @property
     def topics(self) -> list[str]:
         return sorted(self._channels)
+
+
+def strict_json(value: dict) -> bytes:
+    """JSON without NaN or infinities (a NaN that came in as the literal goes out as null); the
+    common, already strict payload takes the fast path."""
+    try:
+        text = json.dumps(value, allow_nan=False, separators=(",", ":"))
+    except ValueError:
+        text = json.dumps(json_value(value), allow_nan=False, separators=(",", ":"))
+    return text.encode()
 
 
 def unix_ns(t: float | None = None) -> int:
