@@ -14,6 +14,7 @@ is the truth payload verbatim, `/<vehicle>/tether/state` its tether figures in N
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -123,6 +124,7 @@ def base_link(vehicle: str) -> str:
 
 
 # ---------------------------------------------------------------------------- schemas
+@functools.cache  # read once: asked for every message
 def _schema_file(name: str) -> bytes:
     return resources.files("sitl.telemetry.schemas").joinpath(name).read_bytes()
 
@@ -131,6 +133,7 @@ def truth_schema() -> JsonSchema:
     return JsonSchema("tethersim.truth.state", _schema_file("truth_state.json"))
 
 
+@functools.cache
 def mavlink_schema(message_name: str) -> JsonSchema:
     """The message's own schema where the project has one, else the schema every mirrored message obeys."""
     specific = f"mavlink_{message_name}.json"

@@ -10,7 +10,6 @@ telemetry foxglove`). The conversion itself is `sitl/telemetry/foxglove_messages
 from __future__ import annotations
 
 import json
-import logging
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -22,8 +21,6 @@ from foxglove import channels as fox_channels
 from sitl.telemetry.foxglove_messages import SCHEMALESS, Outgoing, sample_messages
 from sitl.telemetry.mavlink_json import json_value
 from sitl.telemetry.record import decode_payload
-
-log = logging.getLogger("sitl.telemetry.foxglove")
 
 
 class FoxgloveChannels:
