@@ -80,6 +80,8 @@ def serve(args: argparse.Namespace, out: TextIO) -> int:
     """The live Foxglove WebSocket server, fed from Zenoh until Ctrl-C / SIGTERM (or --duration)."""
     from sitl.telemetry.foxglove_sink import start_live_server, unix_ns
 
+    if not 0 <= args.port <= 65535:
+        raise SystemExit(f"error: --port must be 0..65535, got {args.port}")
     with cli.zenoh_session(args) as session, cli.sample_queue(session, args.key_expr) as samples:
         try:
             channels, server = start_live_server(args.host, args.port)

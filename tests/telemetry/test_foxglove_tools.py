@@ -186,3 +186,5 @@ def test_the_live_server_refuses_a_port_in_use_with_a_clear_error(endpoint):
         )
     assert result.returncode != 0
     assert f"cannot serve Foxglove on 127.0.0.1:{port}" in result.stderr
+    with pytest.raises(SystemExit, match=r"--port must be 0\.\.65535"):
+        telemetry_cli.main(["foxglove", "--port", "70000", "--connect", endpoint])
