@@ -102,9 +102,11 @@ class Commander:
         self.idle_requested = True  # the navigator's last setpoint asked for idle (on the ground)
         self.now = 0.0
         self.events_out: list[tuple] = []  # navigator events for the MAVLink side (mission reached ...)
+        self.first_home: np.ndarray | None = None  # NED: the default tether anchor; never moves
+        self.prearm_prefix = "Preflight Fail"  # PX4's wording of a refused arming, shown by QGC
 
     def say(self, severity: int, text: str) -> None:
-        self.texts.append((severity, text[:50]))
+        self.texts.append((severity, text[:200]))  # sent in 50-character STATUSTEXT chunks
 
     def deny(self, reason: str, result: int = DENIED) -> CommandResult:
         self.say(WARNING, reason)
@@ -120,7 +122,17 @@ class Commander:
             self.navigator.enter(mode, self.last_estimate, self.home)
             if mode == NavState.OFFBOARD:
                 self.navigator.note_offboard_entry(self.last_estimate)
+            if mode == NavState.AUTO_RTL:
+                self._cap_return_altitude(self.last_estimate)
         self.mode = mode
+
+    def _cap_return_altitude(self, est: VehicleEstimate) -> None:
+        """The return leg flies level from here to home: keep both ends inside the tether's reach."""
+        nav = self.navigator
+        here, home = est.position[:2], self.home.position[:2]
+        ceiling = min(self.ceiling_above_home(here), self.ceiling_above_home(home))
+        if math.isfinite(ceiling) and self.home.position[2] - nav.rtl_z > ceiling:
+            nav.rtl_z = self.home.position[2] - max(ceiling, self.params["LNDMC_ALT_GND"])
 
     def set_mode(self, mode: NavState | None, link: LinkStatus) -> CommandResult:
         """A mode requested by DO_SET_MODE or SET_MODE."""
@@ -128,11 +140,14 @@ class Commander:
             return self.deny("Mode not available on this vehicle")
         if mode == self.mode and mode != NavState.AUTO_TAKEOFF:
             return OK
-        on_ground = self.landed_state == LandedState.ON_GROUND
-        if mode in (NavState.AUTO_LAND, NavState.AUTO_RTL) and (not self.armed or on_ground):
-            return self.deny(f"{mode.name} denied: not flying")
+        # The requirements are PX4's (commander/ModeUtil/mode_requirements.cpp): RTL needs a home,
+        # the hold modes a position, OFFBOARD a setpoint stream, MISSION a mission. LAND and RTL on
+        # the ground are allowed there too; only arming in them is not (see preflight_failure).
         if mode == NavState.AUTO_RTL and not self.home.valid:
             return self.deny("RTL denied: no home position")
+        if mode == NavState.AUTO_RTL and self.ceiling_above_home(self.home.position[:2]) < 0.0:
+            distance = float(np.linalg.norm(self.home.position - self.anchor()))
+            return self.deny(f"RTL denied: home {distance:.1f} m from anchor")
         if mode == NavState.OFFBOARD and link.offboard_age > OFFBOARD_STREAM_MAX_AGE:
             return self.deny("Offboard denied: no setpoint stream")
         if mode == NavState.AUTO_MISSION and not self.navigator.mission.items:
@@ -168,7 +183,7 @@ class Commander:
             return OK
         reason = self.preflight_failure()
         if reason and not force:
-            return self.deny(f"Arming denied: {reason}")
+            return self.deny(f"{self.prearm_prefix}: {reason}")
         if self.last_estimate is None:
             return self.deny("Arming denied: no sensor data", TEMPORARILY_REJECTED)
         self.armed = True
@@ -205,39 +220,67 @@ class Commander:
             est.origin_alt_m,
         )
         h.valid = True
+        if self.first_home is None:
+            self.first_home = h.position.copy()
 
     # ---- navigation commands ------------------------------------------------------------
+    def anchor(self) -> np.ndarray:
+        """NED position of the tether anchor: the first home of the boot moved by TET_ANCHOR_N/E/ALT.
+
+        Re-arming elsewhere moves home, never the anchor."""
+        origin = self.first_home if self.first_home is not None else self.home.position
+        p = self.params
+        return origin + np.array([p["TET_ANCHOR_N"], p["TET_ANCHOR_E"], -p["TET_ANCHOR_ALT"]])
+
     def reach_problem(self, target: np.ndarray) -> str | None:
-        """None if a NED target is inside the tether's reach from home, else the reason."""
+        """None if a NED target is above the ground at home and inside the tether's reach from the
+        anchor, else the reason."""
         if not np.all(np.isfinite(target)):
             return "target is not a number"
         altitude = self.home.position[2] - target[2]
         reach = self.params.tether_reach()
         if altitude < self.params["LNDMC_ALT_GND"]:
             return f"altitude {altitude:.1f} m too low"
-        if altitude > reach:
-            return f"altitude {altitude:.1f} m beyond tether reach {reach:.1f} m"
-        distance = float(np.linalg.norm(target - self.home.position))
+        distance = float(np.linalg.norm(target - self.anchor()))
         if distance > reach:
-            return f"{distance:.1f} m from home, beyond tether reach {reach:.1f} m"
+            return f"{distance:.1f} m from the tether anchor, reach {reach:.1f} m"
         return None
 
+    def ceiling_above_home(self, north_east: np.ndarray) -> float:
+        """The highest altitude above home at a horizontal position still inside the tether's reach."""
+        anchor = self.anchor()
+        horizontal = float(np.hypot(*(np.asarray(north_east, dtype=float) - anchor[:2])))
+        reach = self.params.tether_reach()
+        if horizontal >= reach:
+            return -math.inf
+        return (self.home.position[2] - anchor[2]) + math.sqrt(reach**2 - horizontal**2)
+
     def takeoff(self, altitude_amsl: float) -> CommandResult:
-        """MAV_CMD_NAV_TAKEOFF: p7 AMSL altitude, NaN for MIS_TAKEOFF_ALT above home."""
-        if self.flying:
-            return self.deny("Takeoff denied: already flying")
+        """MAV_CMD_NAV_TAKEOFF: p7 AMSL altitude, NaN for MIS_TAKEOFF_ALT above home.
+
+        As PX4's navigator (takeoff.cpp, Takeoff::set_takeoff_position): an altitude below home +
+        MIS_TAKEOFF_ALT takes off to that minimum with "Using minimum takeoff altitude"; in the air,
+        a target below the vehicle keeps its altitude ("Already higher than takeoff altitude")."""
         est = self.last_estimate
         if est is None or not est.position_valid:
-            return self.deny("Takeoff denied: no position estimate")
+            return self.deny("Takeoff denied: no position estimate", TEMPORARILY_REJECTED)
         if not self.armed:
             self._set_home(est)  # the point it will take off from
         home = self.home
+        minimum = self.params["MIS_TAKEOFF_ALT"]
         if math.isnan(altitude_amsl):
-            relative = self.params["MIS_TAKEOFF_ALT"]
+            relative = minimum
+            self.say(INFO, f"Using minimum takeoff altitude: {minimum:.2f} m")
         elif math.isfinite(altitude_amsl):
             relative = altitude_amsl - home.altitude_m
+            if relative < minimum - 0.1:
+                self.say(CRITICAL, f"Using minimum takeoff altitude: {minimum:.2f} m")
+            relative = max(relative, minimum)
         else:
             return self.deny("Takeoff denied: altitude is not a number")
+        if self.flying and home.position[2] - est.position[2] > relative:
+            relative = home.position[2] - est.position[2]
+            self.say(CRITICAL, "Already higher than takeoff altitude")
         target = np.array([est.position[0], est.position[1], home.position[2] - relative])
         reason = self.reach_problem(target)
         if reason:
@@ -268,8 +311,8 @@ class Commander:
             return self.deny("Reposition denied: not flying")
         if not est.position_valid or not self.home.valid:
             return self.deny("Reposition denied: no position estimate")
-        if math.isnan(latitude_deg) and math.isnan(longitude_deg) and math.isnan(altitude):
-            return self.deny("Reposition denied: no target given")
+        # Every position field NaN (QGC's Pause, or a heading change with only the yaw): hold here,
+        # as PX4's navigator does (navigator_main.cpp, DO_REPOSITION: "All three set to NaN").
         target = est.position.copy()
         lat_given, lon_given = not math.isnan(latitude_deg), not math.isnan(longitude_deg)
         if lat_given != lon_given or (lat_given and not geo.valid_coordinates(latitude_deg, longitude_deg)):
@@ -284,7 +327,8 @@ class Commander:
             target[2] = est.origin_alt_m - amsl
         elif not math.isnan(altitude):
             return self.deny("Reposition denied: invalid altitude")
-        reason = self.reach_problem(target)
+        hold_here = math.isnan(latitude_deg) and math.isnan(longitude_deg) and math.isnan(altitude)
+        reason = None if hold_here else self.reach_problem(target)
         if reason:
             return self.deny(f"Reposition denied: {reason}")
         if not (math.isnan(speed) or speed <= 0.0 or speed <= self.params["MPC_XY_VEL_MAX"]):

@@ -8,13 +8,16 @@ the telemetry due at that simulated instant goes out; GCS input is handled as it
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import selectors
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
 
+from autopilot_bridge import mavlink_signing
 from autopilot_bridge.flight_stack import FlightStack
 from autopilot_bridge.hil_link import HilLink
 from autopilot_bridge.mavlink_gcs import LinkState, MavlinkGcs
@@ -76,6 +79,18 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="where the API link sends (MAVSDK udpin://0.0.0.0:14540 listens there)",
     )
+    ap.add_argument(
+        "--gcs-host",
+        help="address of the ground station the GCS link sends to (default: the host of --gcs-remote, "
+        "127.0.0.1); a non-loopback address makes the GCS link listen on all interfaces to reach it",
+    )
+    ap.add_argument(
+        "--signing-key-file",
+        type=Path,
+        metavar="FILE",
+        help="MAVLink 2 signing: FILE holds the 32-byte secret as 64 hex digits; everything sent is "
+        "signed, unsigned or wrongly signed input is ignored",
+    )
     ap.add_argument("--params", type=Path, help="TOML file with a [params] table of NAME = value")
     ap.add_argument(
         "--param",
@@ -115,15 +130,31 @@ def load_params(path: Path | None, overrides: list[str]) -> ParamTable:
     return table
 
 
+def gcs_endpoints(args: argparse.Namespace) -> tuple[str, tuple[str, int]]:
+    """(bind address, remote) of the GCS link: --gcs-host replaces the remote's host; a socket bound to
+    loopback cannot reach another machine, so a ground station elsewhere needs all interfaces."""
+    if not args.gcs_host:
+        return args.bind, args.gcs_remote
+    remote = (args.gcs_host, args.gcs_remote[1])
+    try:
+        loopback = ipaddress.ip_address(socket.gethostbyname(args.gcs_host)).is_loopback
+    except (OSError, ValueError):
+        loopback = False
+    return (args.bind if loopback else "0.0.0.0"), remote
+
+
 class Autopilot:
     """The process: owns the sockets and runs the loop until stopped."""
 
-    def __init__(self, args: argparse.Namespace, params: ParamTable) -> None:
+    def __init__(
+        self, args: argparse.Namespace, params: ParamTable, signing_key: bytes | None = None
+    ) -> None:
         self.stack = FlightStack(params)
         self.hil = HilLink(*args.sim)
-        self.gcs_link = UdpLink("gcs", (args.bind, args.gcs_port), args.gcs_remote)
+        gcs_bind, gcs_remote = gcs_endpoints(args)
+        self.gcs_link = UdpLink("gcs", (gcs_bind, args.gcs_port), gcs_remote)
         self.api_link = UdpLink("api", (args.bind, args.api_port), args.api_remote)
-        self.gcs = MavlinkGcs(self.stack, self.gcs_link, self.api_link)
+        self.gcs = MavlinkGcs(self.stack, self.gcs_link, self.api_link, signing_key=signing_key)
         self.selector = selectors.DefaultSelector()
         for ls in self.gcs.links:
             self.selector.register(ls.link.sock, selectors.EVENT_READ, ls)
@@ -216,8 +247,15 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
         print(f"tethersim autopilot: {exc}", file=sys.stderr)
         return 2
+    signing_key = None
+    if args.signing_key_file is not None:
+        try:
+            signing_key = mavlink_signing.load_key(args.signing_key_file)
+        except ValueError as exc:
+            print(f"tethersim autopilot: {exc}", file=sys.stderr)
+            return 2
     try:
-        autopilot = Autopilot(args, params)
+        autopilot = Autopilot(args, params, signing_key)
     except OSError as exc:
         print(f"tethersim autopilot: cannot open the ground-station links: {exc}", file=sys.stderr)
         return 1

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot_bridge import geo
+from autopilot_bridge import geo, mavlink_ftp, mavlink_signing, px4_identity
 from autopilot_bridge.commander import (
     ACCEPTED,
     DENIED,
@@ -50,7 +50,7 @@ FORCE_MAGIC = 21196
 INT32_MAX = 2**31 - 1
 KEEPALIVE_S = 1.0  # wall seconds without simulator time before the keep-alive heartbeat starts
 PARAMS_PER_POLL = 25
-VERSION = (0, 1, 0)
+VERSION = px4_identity.TETHERSIM_VERSION
 
 # PX4's default stream rates (Hz): "normal" for the GCS link, "onboard" for the API link.
 NORMAL_RATES = {
@@ -69,6 +69,8 @@ NORMAL_RATES = {
     "NAMED_VALUE_FLOAT": 1.0,
     "POSITION_TARGET_LOCAL_NED": 1.5,
     "MISSION_CURRENT": 1.0,
+    "ATTITUDE_TARGET": 0.0,  # off until SET_MESSAGE_INTERVAL asks (QGC's tuning pages)
+    "NAV_CONTROLLER_OUTPUT": 0.0,
 }
 ONBOARD_RATES = {
     "HEARTBEAT": 1.0,
@@ -86,6 +88,8 @@ ONBOARD_RATES = {
     "NAMED_VALUE_FLOAT": 10.0,
     "POSITION_TARGET_LOCAL_NED": 10.0,
     "MISSION_CURRENT": 1.0,
+    "ATTITUDE_TARGET": 0.0,
+    "NAV_CONTROLLER_OUTPUT": 0.0,
 }
 # Messages a client may ask for once with REQUEST_MESSAGE (beyond the streams).
 ON_REQUEST_ONLY = ("AUTOPILOT_VERSION",)
@@ -100,6 +104,7 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_FTP
 )
 
 SENSORS_PRESENT = (
@@ -135,6 +140,7 @@ POSITION_BITS = (
 )
 
 MSG_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (*NORMAL_RATES, *ON_REQUEST_ONLY)}
+MSG_IDS["PROTOCOL_VERSION"] = px4_identity.PROTOCOL_VERSION_ID  # on request only; not in pymavlink
 MSG_NAMES = {v: k for k, v in MSG_IDS.items()}
 
 # SET_POSITION_TARGET type_mask bits: a set bit means "ignore this field".
@@ -162,6 +168,7 @@ class LinkState:
     link: UdpLink
     streams: dict[str, Stream]
     param_queue: deque = field(default_factory=deque)  # (index, address)
+    ftp: mavlink_ftp.FtpServer = field(default_factory=mavlink_ftp.FtpServer)
     next_due_us: int = -1  # the earliest stream deadline: most sensor ticks stop at this comparison
 
 
@@ -180,6 +187,7 @@ class MavlinkGcs:
         gcs_link: UdpLink,
         api_link: UdpLink,
         wall_clock: Callable[[], float] = time.monotonic,
+        signing_key: bytes | None = None,
     ) -> None:
         self.stack = stack
         self.links = [
@@ -194,6 +202,26 @@ class MavlinkGcs:
         self.load_permille = 0
         self._bad_setpoint_text_wall = -math.inf
         self._after_ack: list[tuple[LinkState, str, tuple[str, int] | None]] = []
+        self.signing: mavlink_signing.SignatureCheck | None = None
+        self._text_id = 0
+        self._use_key(signing_key)
+        for ls in self.links:
+            ls.ftp.files = self._ftp_files()
+
+    def _use_key(self, key: bytes | None) -> None:
+        """Sign everything sent (link ids 0, 1 ...) and accept only what is signed with `key`."""
+        self.signing = mavlink_signing.SignatureCheck(key) if key is not None else None
+        for link_id, ls in enumerate(self.links):
+            mavlink_signing.sign_outgoing(ls.link.mav, key, link_id)
+
+    def _ftp_files(self) -> mavlink_ftp.Files:
+        """The read-only files MAVLink FTP serves: the parameter table as text."""
+
+        def params_text() -> bytes:
+            t = self.stack.params
+            return "".join(f"{s.name}\t{t[s.name]:g}\n" for s in t.specs).encode()
+
+        return {"tethersim/params.txt": params_text}
 
     # ---- the clock ticks ----------------------------------------------------------------
     def tick(self, now_us: int) -> None:
@@ -248,7 +276,7 @@ class MavlinkGcs:
         texts, cmd.texts = cmd.texts, []
         for severity, text in texts:
             log.info("statustext: %s", text)
-            self.broadcast(self._mav().statustext_encode(severity, text.encode()[:50]))
+            self._statustext(severity, text)
         events, cmd.events_out = cmd.events_out, []
         for event in events:
             if event[0] == "reached":
@@ -256,6 +284,19 @@ class MavlinkGcs:
             elif event[0] == "current":
                 for ls in self.links:
                     self._send_stream(ls, "MISSION_CURRENT")
+
+    def _statustext(self, severity: int, text: str) -> None:
+        """One STATUSTEXT, or MAVLink 2 chunks of 50 bytes sharing an id (QGC joins them) when longer."""
+        raw = text.encode()
+        if len(raw) <= 50:
+            self.broadcast(self._mav().statustext_encode(severity, raw))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")  # a chunk shorter than 50 bytes ends the text
+        for seq, chunk in enumerate(chunks):
+            self.broadcast(self._mav().statustext_encode(severity, chunk, self._text_id, seq))
 
     def _mav(self) -> mavlink.MAVLink:
         return self.links[0].link.mav
@@ -276,6 +317,10 @@ class MavlinkGcs:
         kind = msg.get_type()
         if msg.get_srcSystem() == SYSTEM_ID and msg.get_srcComponent() == COMPONENT_ID:
             return  # our own echo
+        if self.signing is not None and not self.signing.accept(
+            msg.get_msgbuf(), msg.get_srcSystem(), msg.get_srcComponent()
+        ):
+            return  # unsigned, signed with another key, or a replay: ignored, as the signing spec says
         if getattr(msg, "target_system", 0) not in (0, SYSTEM_ID):
             return
         if getattr(msg, "target_component", 0) not in (0, COMPONENT_ID):
@@ -285,6 +330,21 @@ class MavlinkGcs:
         if handler is not None:
             self._update_link_status(self.clock())  # a setpoint and a mode switch may share one read
             handler(ls, msg, address, sender)
+
+    def _on_setup_signing(self, ls, msg, address, sender) -> None:
+        """A new key from a link that is already signed (an all-zero key turns signing off)."""
+        if self.signing is None:
+            self.stack.commander.say(4, "SETUP_SIGNING ignored: signing is not enabled")
+            return
+        key = bytes(msg.secret_key)
+        self._use_key(None if not any(key) else key)
+        self.stack.commander.say(6, "Signing key replaced" if any(key) else "Signing disabled")
+
+    def _on_file_transfer_protocol(self, ls, msg, address, sender) -> None:
+        for reply in ls.ftp.handle(msg.payload):
+            ls.link.send(
+                self._mav().file_transfer_protocol_encode(0, sender[0], sender[1], reply.encode()), address
+            )
 
     def _on_heartbeat(self, ls, msg, address, sender) -> None:
         """Only a ground station's heartbeat keeps the data link alive (not a status display's)."""
@@ -377,6 +437,9 @@ class MavlinkGcs:
             if name == "HOME_POSITION" and not cmd.home.valid:
                 return CommandResult(DENIED, "no home position")
             self._after_ack.append((ls, name, address))
+            return CommandResult(ACCEPTED)
+        if command == m.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            self._after_ack.append((ls, "PROTOCOL_VERSION", address))
             return CommandResult(ACCEPTED)
         if command == m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._after_ack.append((ls, "AUTOPILOT_VERSION", address))
@@ -848,10 +911,44 @@ class MavlinkGcs:
         yield self._mav().mission_current_encode(store.current, len(store.items), state)
 
     def _build_autopilot_version(self):
-        version = (VERSION[0] << 24) | (VERSION[1] << 16) | (VERSION[2] << 8) | 255  # 255: release
+        """PX4's version (px4_identity says which and why), ours in the custom version fields."""
+        px4 = px4_identity.packed_version(*px4_identity.PX4_VERSION)
+        ours = px4_identity.custom_version()
         yield self._mav().autopilot_version_encode(
-            CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x7E75_5157
+            CAPABILITIES, px4, px4, 0, 0, ours, ours, [0] * 8, 0, 0, 0x7E75_5157
         )
+
+    def _build_protocol_version(self):
+        yield px4_identity.protocol_version()
+
+    def _build_attitude_target(self):
+        """The attitude and collective thrust the position controller asks for (thrust 0..1)."""
+        out = self.stack.output
+        q = to_quaternion(out.attitude_setpoint)
+        total = 4.0 * self.stack.params["MOT_THRUST_MAX"]
+        thrust = float(np.linalg.norm(out.thrust_vector)) / total if total > 0 else 0.0
+        yield self._mav().attitude_target_encode(
+            self._boot_ms(), 0b0000_0111, [float(v) for v in q], 0.0, 0.0, 0.0, min(thrust, 1.0)
+        )
+
+    def _build_nav_controller_output(self):
+        """Desired roll and pitch, the bearing and distance to the position setpoint, the altitude error."""
+        e = self.stack.estimator.estimate
+        roll, pitch, _ = to_euler(self.stack.output.attitude_setpoint)
+        target = self.stack.setpoint.position
+        delta = np.nan_to_num(target - e.position)
+        bearing = round(math.degrees(math.atan2(delta[1], delta[0]))) % 360
+        heading = self.stack.setpoint.yaw if math.isfinite(self.stack.setpoint.yaw) else 0.0
+        yaw = round(math.degrees(heading)) % 360
+        distance = min(round(math.hypot(delta[0], delta[1])), 65535)
+        yield self._mav().nav_controller_output_encode(
+            math.degrees(roll), math.degrees(pitch), _wrap_deg(yaw), _wrap_deg(bearing), distance,
+            float(-delta[2]), 0.0, 0.0,
+        )
+
+
+def _wrap_deg(value: int) -> int:
+    return value - 360 if value > 180 else value
 
 
 def _cm(value: float) -> int:

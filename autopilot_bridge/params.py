@@ -153,7 +153,7 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("NAV_MC_ALT_RAD", 0.3, 0.05, 10.0, "m", "vertical acceptance radius of a waypoint"),
     _f("RTL_RETURN_ALT", 3.0, 0.5, 100.0, "m", "minimum altitude above home for the return leg"),
     # Tether (no sensor: the tension is estimated from thrust and acceleration).
-    _f("TET_LENGTH", 10.0, 0.5, 500.0, "m", "tether length; bounds every altitude and distance from home"),
+    _f("TET_LENGTH", 10.0, 0.5, 500.0, "m", "tether length; bounds every distance from the anchor"),
     _f("TET_MASS", 0.3, 0.0, 50.0, "kg", "tether mass, used for the first guess of the weight carried"),
     _f("TET_REACH_MARGIN", 1.0, 0.0, 100.0, "m", "keep this much tether in reserve: reach = length - margin"),
     _f("TET_TENSION_MAX", 15.0, 0.5, 500.0, "N", "estimated tension above this is a failsafe"),
@@ -163,6 +163,16 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("TET_FF_TAU", 0.5, 0.02, 10.0, "s", "low-pass time constant of the tether force estimate"),
     _f("TET_HTE_TAU", 3.0, 0.1, 60.0, "s", "time constant of the hover thrust (weight) estimate"),
     _f("TET_SUPPLY_V", 24.0, 1.0, 1000.0, "V", "voltage of the ground power supply, reported as battery"),
+    # Where the tether is anchored (winch or ground point): the reach is measured from there. NED
+    # offsets from the first home of the boot (0, 0, 0: the anchor is that first home).
+    _f("TET_ANCHOR_N", 0.0, -1000.0, 1000.0, "m", "tether anchor: north of the first home of the boot"),
+    _f("TET_ANCHOR_E", 0.0, -1000.0, 1000.0, "m", "tether anchor: east of the first home of the boot"),
+    _f("TET_ANCHOR_ALT", 0.0, -100.0, 100.0, "m", "tether anchor: above the first home of the boot"),
+    # What QGroundControl's setup pages read (PX4 SITL's values); they change nothing in flight.
+    _i("SYS_AUTOSTART", 4001, 1, 9_999_999, "airframe id: 4001 is PX4's generic quadcopter X"),
+    _i("CAL_GYRO0_ID", 1310988, 1, 2**31 - 1, "device id of the calibrated gyro (PX4 SITL's simulated IMU)"),
+    _i("CAL_ACC0_ID", 1310988, 1, 2**31 - 1, "device id of the calibrated accelerometer (PX4 SITL's)"),
+    _i("CAL_MAG0_ID", 197388, 1, 2**31 - 1, "device id of the calibrated magnetometer (PX4 SITL's)"),
 )
 
 
@@ -252,5 +262,5 @@ class ParamTable:
         return float(wire)
 
     def tether_reach(self) -> float:
-        """How far from home (3D) the vehicle may go: tether length less the reserve."""
+        """How far from the tether anchor (3D) the vehicle may go: tether length less the reserve."""
         return self["TET_LENGTH"] - self["TET_REACH_MARGIN"]

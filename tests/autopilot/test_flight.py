@@ -13,6 +13,7 @@ from closed_loop import ClosedLoop
 from autopilot_bridge import geo
 from autopilot_bridge import mission as m
 from autopilot_bridge.commander import ACCEPTED, DENIED
+from autopilot_bridge.rotation import to_euler
 from autopilot_bridge.topics import LandedState, NavState
 
 
@@ -50,7 +51,7 @@ def test_arming_is_refused_until_the_estimate_has_converged():
     cl = ClosedLoop()
     cl.run(0.2)
     result = cl.stack.commander.arm()
-    assert result.result == DENIED and "Arming denied" in result.reason
+    assert result.result == DENIED and result.reason.startswith("Preflight Fail: ")  # PX4's wording
     assert not cl.stack.commander.armed
     assert cl.stack.commander.arm(force=True).accepted  # force bypasses the checks
 
@@ -72,11 +73,8 @@ def test_invalid_commands_are_denied_and_the_hover_holds(flight):
     cl = flight
     c = cl.stack.commander
     before = cl.state.position.copy()
-    home_alt = c.home.altitude_m
-    assert c.takeoff(home_alt + 3.0).result == DENIED  # already flying
     lat, lon = global_target(cl, 1.0, 0.0)
     for args in [
-        (math.nan, math.nan, math.nan),
         (95.0, 8.5, 5.0),
         (lat, math.nan, 5.0),
         (lat, lon, -2.0),
@@ -92,34 +90,30 @@ def test_invalid_commands_are_denied_and_the_hover_holds(flight):
     assert np.linalg.norm(cl.state.position - before) < 0.3
 
 
-def test_reposition_five_metres_north_then_land_and_auto_disarm(flight):
+def test_pause_holds_here_and_a_yaw_only_reposition_turns_in_place(flight):
+    """QGC's Pause: DO_REPOSITION with every field NaN; its heading change: only the yaw."""
     cl = flight
     c = cl.stack.commander
-    home = c.home.position.copy()
-    lat, lon = global_target(cl, 5.0, 0.0)
-    assert c.reposition(lat, lon, 5.0, True, math.nan, math.nan).result == ACCEPTED
-    cl.run(10.0)
-    target = home + np.array([5.0, 0.0, -5.0])
-    assert np.linalg.norm(cl.state.position - target) < 0.5
-    assert c.land().accepted
-    assert cl.run(30.0, until=lambda l: not l.stack.commander.armed)
-    assert c.landed_state == LandedState.ON_GROUND
-    assert -cl.state.position[2] < 0.2  # on its gear
-    assert np.all(cl.commands == 0.0)
-    assert any("Disarmed: landed" in text for _, text in c.texts)
-
-
-def test_takeoff_altitude_out_of_range_is_denied():
-    cl = ClosedLoop()
-    c = cl.stack.commander
-    assert cl.run(10.0, until=lambda l: l.stack.commander.preflight_failure() is None)
-    assert c.arm().accepted
-    home_alt = c.home.altitude_m
-    for altitude in (home_alt - 3.0, home_alt + 9.5, home_alt + 200.0, math.inf):
-        assert c.takeoff(altitude).result == DENIED
+    assert c.reposition(math.nan, math.nan, math.nan, False, math.nan, math.nan).accepted
+    here = cl.stack.estimator.estimate.position.copy()
+    assert np.allclose(cl.stack.navigator.hold_target, here)
+    assert c.reposition(math.nan, math.nan, math.nan, False, math.radians(90.0), math.nan).accepted
+    assert abs(cl.stack.navigator.hold_yaw - math.radians(90.0)) < 1e-9
+    cl.run(4.0)
+    assert abs(to_euler(cl.stack.estimator.estimate.attitude)[2] - math.radians(90.0)) < 0.1
+    assert np.linalg.norm(cl.stack.estimator.estimate.position - here) < 0.3
     assert c.mode == NavState.AUTO_LOITER
-    assert c.takeoff(home_alt + 2.0).accepted  # QGC style: AMSL in p7
-    assert abs(cl.stack.navigator.takeoff_target[2] - (c.home.position[2] - 2.0)) < 1e-9
+    assert c.reposition(math.nan, math.nan, math.nan, False, 0.0, math.nan).accepted
+    cl.run(3.0)
+    # A takeoff in the air below the vehicle: PX4 accepts it and stays at its altitude.
+    c.texts.clear()
+    altitude = c.home.position[2] - cl.stack.estimator.estimate.position[2]
+    assert cl.stack.params.set("MIS_TAKEOFF_ALT", 2.5) is None
+    assert c.takeoff(c.home.altitude_m + 3.0).accepted
+    assert cl.stack.params.set("MIS_TAKEOFF_ALT", 5.0) is None
+    assert any(t == "Already higher than takeoff altitude" for _, t in c.texts)
+    assert cl.run(10.0, until=lambda l: l.stack.commander.mode == NavState.AUTO_LOITER)
+    assert abs(c.home.position[2] - cl.stack.estimator.estimate.position[2] - altitude) < 0.3
 
 
 def test_a_mission_is_flown_and_ends_landed():
@@ -248,3 +242,39 @@ def test_offboard_velocity_setpoints_are_followed():
     cl.run(3.0)
     np.testing.assert_allclose(cl.state.velocity[:2], [0.5, -0.3], atol=0.1)
     assert abs(cl.state.position[2] - (c.home.position[2] - 3.0)) < 0.3
+
+
+def test_reposition_five_metres_north_then_land_and_auto_disarm(flight):
+    cl = flight
+    c = cl.stack.commander
+    home = c.home.position.copy()
+    lat, lon = global_target(cl, 5.0, 0.0)
+    assert c.reposition(lat, lon, 5.0, True, math.nan, math.nan).result == ACCEPTED
+    cl.run(10.0)
+    target = home + np.array([5.0, 0.0, -5.0])
+    assert np.linalg.norm(cl.state.position - target) < 0.5
+    assert c.land().accepted
+    assert cl.run(30.0, until=lambda l: not l.stack.commander.armed)
+    assert c.landed_state == LandedState.ON_GROUND
+    assert -cl.state.position[2] < 0.2  # on its gear
+    assert np.all(cl.commands == 0.0)
+    assert any("Disarmed: landed" in text for _, text in c.texts)
+
+
+def test_takeoff_beyond_the_tether_is_denied_and_below_the_minimum_uses_the_minimum():
+    cl = ClosedLoop()
+    c = cl.stack.commander
+    assert cl.run(10.0, until=lambda l: l.stack.commander.preflight_failure() is None)
+    assert c.arm().accepted
+    home_alt = c.home.altitude_m
+    for altitude in (home_alt + 9.5, home_alt + 200.0, math.inf):
+        assert c.takeoff(altitude).result == DENIED
+    assert c.mode == NavState.AUTO_LOITER
+    assert c.takeoff(home_alt + 3.0).accepted  # QGC style: AMSL in p7
+    assert abs(cl.stack.navigator.takeoff_target[2] - (c.home.position[2] - 3.0)) < 1e-9
+    # MAVProxy's `takeoff 5` sends p7 = 5, far below home AMSL: PX4 takes off to MIS_TAKEOFF_ALT.
+    c.texts.clear()
+    assert c.takeoff(5.0).accepted
+    minimum = cl.stack.params["MIS_TAKEOFF_ALT"]
+    assert abs(cl.stack.navigator.takeoff_target[2] - (c.home.position[2] - minimum)) < 1e-9
+    assert any(t == f"Using minimum takeoff altitude: {minimum:.2f} m" for _, t in c.texts)
