@@ -22,9 +22,11 @@ RESULT_INVALID_PARAM5_X, RESULT_INVALID_PARAM6_Y, RESULT_INVALID_PARAM7 = 10, 11
 RESULT_OPERATION_CANCELLED = 15
 
 CMD_WAYPOINT, CMD_LOITER_UNLIM, CMD_LOITER_TIME, CMD_RTL, CMD_LAND, CMD_TAKEOFF = 16, 17, 19, 20, 21, 22
-CMD_DO_CHANGE_SPEED = 178
+CMD_DO_CHANGE_SPEED, CMD_DO_JUMP, CMD_CONDITION_YAW = 178, 177, 115
 NAV_COMMANDS = (CMD_WAYPOINT, CMD_LOITER_UNLIM, CMD_LOITER_TIME, CMD_RTL, CMD_LAND, CMD_TAKEOFF)
-SUPPORTED_COMMANDS = (*NAV_COMMANDS, CMD_DO_CHANGE_SPEED)
+# Items that name no place and are done at once (the navigator moves on to the next item).
+ACTION_COMMANDS = (CMD_DO_CHANGE_SPEED, CMD_DO_JUMP, CMD_CONDITION_YAW)
+SUPPORTED_COMMANDS = (*NAV_COMMANDS, *ACTION_COMMANDS)
 FRAME_GLOBAL, FRAME_MISSION, FRAME_GLOBAL_RELATIVE_ALT = 0, 2, 3
 FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT = 5, 6
 GLOBAL_FRAMES = (FRAME_GLOBAL, FRAME_GLOBAL_INT)
@@ -103,6 +105,16 @@ def check_item_syntax(item: MissionItem) -> tuple[int, str]:
     if item.command == CMD_DO_CHANGE_SPEED:
         if not (math.isfinite(item.param2) and item.param2 > 0.0):
             return RESULT_INVALID_PARAM2, f"item {item.seq}: speed must be > 0"
+        return RESULT_ACCEPTED, ""
+    if item.command == CMD_DO_JUMP:
+        if not (math.isfinite(item.param1) and item.param1 >= 0 and item.param1 == int(item.param1)):
+            return RESULT_INVALID_PARAM1, f"item {item.seq}: jump target must be an item number"
+        if not (math.isfinite(item.param2) and item.param2 >= -1):
+            return RESULT_INVALID_PARAM2, f"item {item.seq}: repeat count must be >= -1"
+        return RESULT_ACCEPTED, ""
+    if item.command == CMD_CONDITION_YAW:
+        if not math.isfinite(item.param1):
+            return RESULT_INVALID_PARAM1, f"item {item.seq}: heading must be a number"
         return RESULT_ACCEPTED, ""
     if item.command == CMD_RTL:
         return RESULT_ACCEPTED, ""
@@ -215,6 +227,10 @@ class MissionStore:
             result, reason = check_item_syntax(item)
             if result != RESULT_ACCEPTED:
                 return result, reason
+            if item.command == CMD_DO_JUMP and not (0 <= int(item.param1) < len(items)):
+                return RESULT_INVALID_PARAM1, f"item {item.seq}: no item {int(item.param1)} to jump to"
+            if item.command == CMD_DO_JUMP and int(item.param1) == item.seq:
+                return RESULT_INVALID_PARAM1, f"item {item.seq}: jump to itself"
         if self.validate is not None:
             return self.validate(items)
         return RESULT_ACCEPTED, ""

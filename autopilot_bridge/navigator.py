@@ -16,7 +16,10 @@ import numpy as np
 
 from autopilot_bridge import geo
 from autopilot_bridge.mission import (
+    ACTION_COMMANDS,
+    CMD_CONDITION_YAW,
     CMD_DO_CHANGE_SPEED,
+    CMD_DO_JUMP,
     CMD_LAND,
     CMD_LOITER_UNLIM,
     CMD_RTL,
@@ -72,6 +75,7 @@ class Navigator:
         self.speed_override = math.nan  # m/s from DO_CHANGE_SPEED
         self.offboard = OffboardSetpoint()
         self.hold_speed = math.nan  # m/s for a reposition, NaN: cruise
+        self.jumps_done: dict[int, int] = {}  # DO_JUMP item -> jumps made in this run of the mission
 
     # ---- mode entry ---------------------------------------------------------------------
     def enter(self, mode: NavState, est: VehicleEstimate, home: Home) -> None:
@@ -92,6 +96,7 @@ class Navigator:
             self.land_xy = home.position[:2].copy()
         elif mode == NavState.AUTO_MISSION:
             self.mission_phase = "start"
+            self.jumps_done = {}
             self.mission_version = self.mission.version
             self.hold_yaw = yaw
             self.hold_target = here
@@ -186,14 +191,36 @@ class Navigator:
             target[0], target[1] = n, e
         return target
 
-    def _advance(self) -> None:
+    def _action(self, item: MissionItem) -> None:
+        """An item done at once: speed, heading, or a jump (p1 the item, p2 how many times; -1 for ever)."""
+        self.events.append(("reached", item.seq))
+        if item.command == CMD_DO_CHANGE_SPEED and item.param2 > 0.0:
+            self.speed_override = item.param2
+        elif item.command == CMD_CONDITION_YAW:
+            # p1 heading (deg), p3 direction (-1 counter-clockwise, 1 clockwise), p4 1: relative.
+            angle = math.radians(item.param1)
+            if item.param4 == 1.0:
+                angle = self.hold_yaw + (-angle if item.param3 == -1.0 else angle)
+            self.hold_yaw = wrap_pi(angle)
+        elif item.command == CMD_DO_JUMP:
+            done = self.jumps_done.get(item.seq, 0)
+            if item.param2 < 0 or done < item.param2:
+                self.jumps_done[item.seq] = done + 1
+                self._go_to(int(item.param1))
+                return
+        self._advance()
+
+    def _go_to(self, seq: int) -> None:
         store = self.mission
-        if store.current + 1 < len(store.items):
-            store.current += 1
-            store.version += 1
-            self.mission_version = store.version
-            self.events.append(("current", store.current))
-            self.mission_phase = "goto"
+        store.current = seq
+        store.version += 1
+        self.mission_version = store.version
+        self.events.append(("current", store.current))
+        self.mission_phase = "goto"
+
+    def _advance(self) -> None:
+        if self.mission.current + 1 < len(self.mission.items):
+            self._go_to(self.mission.current + 1)
         else:
             self.mission_phase = "done"
             self.events.append(("mission_done",))
@@ -214,7 +241,7 @@ class Navigator:
             first = store.items[store.current]
             if landed and first.command != CMD_TAKEOFF:
                 alt = p["MIS_TAKEOFF_ALT"]
-                if first.command not in (CMD_LAND, CMD_RTL, CMD_DO_CHANGE_SPEED) and math.isfinite(first.z):
+                if first.command not in (CMD_LAND, CMD_RTL, *ACTION_COMMANDS) and math.isfinite(first.z):
                     alt = first.z if first.frame not in GLOBAL_FRAMES else first.z - home.altitude_m
                 self.mission_target = np.array(
                     [est.position[0], est.position[1], home.position[2] - min(alt, self.max_altitude())]
@@ -231,11 +258,8 @@ class Navigator:
             sp.position = self.hold_target.copy()
             return
         item = store.items[store.current]
-        if item.command == CMD_DO_CHANGE_SPEED:
-            if item.param2 > 0.0:
-                self.speed_override = item.param2
-            self.events.append(("reached", item.seq))
-            self._advance()
+        if item.command in ACTION_COMMANDS:
+            self._action(item)
             sp.position = self.hold_target.copy()
             return
         if item.command == CMD_RTL:
@@ -246,6 +270,8 @@ class Navigator:
         if self.mission_phase == "goto":
             self.mission_target = self.item_target(item, est, home)
             self.mission_phase = "fly"
+            if item.command != CMD_LAND and math.isfinite(item.param4):  # p4: heading (deg) at the item
+                self.hold_yaw = wrap_pi(math.radians(item.param4))
         target = self.mission_target
         if item.command == CMD_LAND:
             if self.mission_phase == "fly":

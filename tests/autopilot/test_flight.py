@@ -154,6 +154,57 @@ def test_a_mission_is_flown_and_ends_landed():
     assert np.linalg.norm(cl.state.position[:2] - np.array([3.0, 3.0])) < 0.6
 
 
+def test_px4_multicopter_items_jump_heading_speed_loiter_time_are_flown():
+    """DO_JUMP (repeat once), CONDITION_YAW, LOITER_TIME and DO_CHANGE_SPEED, as QGC plans them."""
+    cl = ClosedLoop()
+    c = cl.stack.commander
+    assert cl.run(10.0, until=lambda l: l.stack.commander.preflight_failure() is None)
+    e = cl.stack.estimator.estimate
+
+    def place(n, east):
+        lat, lon, _ = geo.to_geodetic(n, east, 0.0, e.origin_lat_deg, e.origin_lon_deg, e.origin_alt_m)
+        return round(lat * 1e7), round(lon * 1e7)
+
+    rel = m.FRAME_GLOBAL_RELATIVE_ALT_INT
+    items = [
+        m.MissionItem(0, rel, m.CMD_TAKEOFF, z=3.0),
+        m.MissionItem(1, m.FRAME_MISSION, m.CMD_CONDITION_YAW, param1=90.0, param2=30.0, param4=0.0),
+        m.MissionItem(2, rel, m.CMD_WAYPOINT, *([0.0] * 3), math.nan, *place(2.0, 0.0), 3.0),
+        m.MissionItem(3, rel, m.CMD_LOITER_TIME, 1.0, 0.0, 0.0, math.nan, *place(2.0, 2.0), 3.0),
+        m.MissionItem(4, m.FRAME_MISSION, m.CMD_DO_JUMP, param1=2.0, param2=1.0),
+        m.MissionItem(5, m.FRAME_MISSION, m.CMD_DO_CHANGE_SPEED, param1=1.0, param2=1.5, param3=-1.0),
+        m.MissionItem(6, rel, m.CMD_LAND),
+    ]
+    store = cl.stack.mission
+    store.on_count(len(items), 0, 0.0)
+    for item in items:
+        replies = store.on_item(item, 0, 0.0)
+    assert replies == [m.SendAck(m.RESULT_ACCEPTED, 0)], store.last_rejection
+    assert c.arm().accepted and c.start_mission(0, cl.stack.link).accepted
+    reached, headings = [], []
+
+    def done(loop):
+        reached.extend(ev[1] for ev in loop.stack.commander.events_out if ev[0] == "reached")
+        loop.stack.commander.events_out.clear()
+        if 3 in reached:
+            headings.append(to_euler(loop.stack.estimator.estimate.attitude)[2])
+        return not loop.stack.commander.armed
+
+    assert cl.run(90.0, until=done)
+    assert reached == [0, 1, 2, 3, 4, 2, 3, 4, 5, 6]
+    assert abs(np.median(headings) - math.radians(90.0)) < 0.1
+    assert cl.stack.navigator.speed_override == 1.5
+    assert np.linalg.norm(cl.state.position[:2] - np.array([2.0, 2.0])) < 0.6
+
+
+def test_a_jump_to_no_such_item_is_refused():
+    store = m.MissionStore()
+    store.on_count(2, 0, 0.0)
+    store.on_item(m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.CMD_TAKEOFF, z=3.0), 0, 0.0)
+    replies = store.on_item(m.MissionItem(1, m.FRAME_MISSION, m.CMD_DO_JUMP, param1=7.0, param2=1.0), 0, 0.0)
+    assert replies == [m.SendAck(m.RESULT_INVALID_PARAM1, 0)] and "no item 7" in store.last_rejection
+
+
 def test_mission_beyond_the_tether_is_refused():
     cl = ClosedLoop()
     assert cl.run(10.0, until=lambda l: l.stack.commander.preflight_failure() is None)
