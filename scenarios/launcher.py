@@ -17,9 +17,11 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot_bridge.mavlink_signing import load_key
 from autopilot_bridge.topics import NavState
 from scenarios.processes import die_with_parent
 
@@ -93,6 +95,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--duration", type=float, default=0.0, help="stop everything after this many wall seconds"
     )
     ap.add_argument("--status-interval", type=float, default=0.5, help="seconds between status updates")
+    ap.add_argument(
+        "--gcs-host",
+        default="127.0.0.1",
+        help="address of the ground station the autopilot's GCS link sends to (default 127.0.0.1)",
+    )
+    ap.add_argument(
+        "--signing-key-file",
+        help="MAVLink 2 signing key for the autopilot (64 hex digits); see docs/autopilot.md",
+    )
     return ap
 
 
@@ -120,6 +131,8 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         str(args.gcs_port),
         "--gcs-remote",
         f"127.0.0.1:{args.qgc_port}",
+        *(["--gcs-host", args.gcs_host] if args.gcs_host != "127.0.0.1" else []),
+        *(["--signing-key-file", args.signing_key_file] if args.signing_key_file else []),
         "--api-port",
         str(args.api_port),
         "--api-remote",
@@ -288,6 +301,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.speed < 0 or not math.isfinite(args.speed):
         print("tethersim up: --speed must be >= 0", file=sys.stderr)
         return 2
+    if args.signing_key_file:
+        try:
+            load_key(Path(args.signing_key_file))
+        except ValueError as exc:
+            print(f"tethersim up: {exc}", file=sys.stderr)
+            return 2
     launcher = Launcher(args)
     signal.signal(signal.SIGINT, launcher.request_stop)
     signal.signal(signal.SIGTERM, launcher.request_stop)
