@@ -320,6 +320,7 @@ class MavlinkGcs:
         if self.signing is not None and not self.signing.accept(
             msg.get_msgbuf(), msg.get_srcSystem(), msg.get_srcComponent()
         ):
+            log.info("ignored %s from %s: %s", kind, address, self.signing.last_reason)
             return  # unsigned, signed with another key, or a replay: ignored, as the signing spec says
         if getattr(msg, "target_system", 0) not in (0, SYSTEM_ID):
             return

@@ -58,32 +58,35 @@ class SignatureCheck:
     timestamp: int = field(default_factory=timestamp_now)
     streams: dict[tuple[int, int, int], int] = field(default_factory=dict)
     rejected: int = 0
+    last_reason: str = ""
 
     def accept(self, packet: bytes, system: int, component: int) -> bool:
         """Whether one raw MAVLink packet (as received, signature included) may be acted upon."""
-        ok = self._valid(bytes(packet), system, component)
-        if not ok:
+        reason = self._problem(bytes(packet), system, component)
+        if reason:
             self.rejected += 1
-        return ok
+            self.last_reason = reason
+        return not reason
 
-    def _valid(self, packet: bytes, system: int, component: int) -> bool:
+    def _problem(self, packet: bytes, system: int, component: int) -> str:
+        """Why the packet is not acceptable, or "" if it is."""
         if len(packet) < 10 + SIGNATURE_LEN or packet[0] != 0xFD or not packet[2] & INCOMPAT_FLAG_SIGNED:
-            return False  # MAVLink 1, or MAVLink 2 unsigned
+            return "not signed"
         self.timestamp = max(self.timestamp, timestamp_now())
         link_id = packet[-SIGNATURE_LEN]
         low, high = struct.unpack("<IH", packet[-12:-6])
         stamp = low + (high << 32)
         if signature(self.key, packet[:-6]) != packet[-6:]:
-            return False
+            return "signed with another key"
         stream = (link_id, system, component)
         last = self.streams.get(stream)
         if last is not None and stamp <= last:
-            return False  # a replay, or out of order
+            return "timestamp not newer than the last of its stream (a replay)"
         if last is None and stamp + NEW_STREAM_WINDOW < self.timestamp:
-            return False  # a new stream from more than a minute ago: a recorded packet
+            return "new stream more than a minute old"
         self.streams[stream] = stamp
         self.timestamp = max(self.timestamp, stamp)
-        return True
+        return ""
 
 
 def sign_outgoing(mav: object, key: bytes | None, link_id: int) -> None:

@@ -34,11 +34,14 @@ class Stack:
         sim_args: tuple[str, ...] = (),
         autopilot_args: tuple[str, ...] = (),
         zenoh: bool = False,
+        gcs_remote: int | None = None,
     ) -> None:
         self.tmp = tmp
         self.zenoh = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}" if zenoh else ""
         self.sim_port = free_port(socket.SOCK_STREAM)
         self.gcs_remote, self.api_remote = free_port(), free_port()
+        if gcs_remote is not None:  # a default port (14550), for a documented recipe run as written
+            self.gcs_remote = gcs_remote
         self.gcs_port, self.api_port = free_port(), free_port()
         self.autopilot_args = autopilot_args
         self._logs: list = []
