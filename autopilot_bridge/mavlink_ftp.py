@@ -99,7 +99,7 @@ class FtpServer:
         """The replies to one request (several for a burst read)."""
         request = FtpPayload.decode(raw_payload)
         last = self.last_reply
-        if last is not None and (request.seq + 1) & 0xFFFF == last.seq and request.opcode == last.req_opcode:
+        if last is not None and _next(request.seq) == last.seq and request.opcode == last.req_opcode:
             return [last]  # the reply was lost and the client re-sent the request
         replies = self._process(request)
         self.last_reply = replies[-1]
@@ -125,7 +125,7 @@ class FtpServer:
         if op == CMD_OPEN_FILE_RO:
             return [self._open(r)]
         if op == CMD_READ_FILE:
-            return [self._read(r, r.offset, r.seq + 1, CMD_READ_FILE)]
+            return [self._read(r, r.offset, _next(r.seq), CMD_READ_FILE)]
         if op == CMD_BURST_READ_FILE:
             return self._burst(r)
         if op == CMD_CALC_FILE_CRC32:
@@ -188,14 +188,14 @@ class FtpServer:
         if r.session != 0 or not self.session_open:
             return [self._nak(r, ERR_INVALID_SESSION)]
         out: list[FtpPayload] = []
-        offset, seq = r.offset, r.seq + 1
+        offset, seq = r.offset, _next(r.seq)
         for _ in range(BURST_CHUNKS):
             reply = self._read(r, offset, seq, CMD_BURST_READ_FILE)
             out.append(reply)
             if reply.opcode == RSP_NAK:
                 return out
             offset += reply.size
-            seq += 1
+            seq = _next(seq)
         last = out[-1]
         out[-1] = FtpPayload(last.seq, 0, RSP_ACK, last.size, CMD_BURST_READ_FILE, 1, last.offset, last.data)
         return out
@@ -207,7 +207,7 @@ class FtpServer:
     @staticmethod
     def _ack(r: FtpPayload, data: bytes = b"", session: int | None = None) -> FtpPayload:
         return FtpPayload(
-            r.seq + 1,
+            _next(r.seq),
             r.session if session is None else session,
             RSP_ACK,
             len(data),
@@ -219,4 +219,9 @@ class FtpServer:
 
     @staticmethod
     def _nak(r: FtpPayload, error: int) -> FtpPayload:
-        return FtpPayload(r.seq + 1, r.session, RSP_NAK, 1, r.opcode, 0, r.offset, bytes([error]))
+        return FtpPayload(_next(r.seq), r.session, RSP_NAK, 1, r.opcode, 0, r.offset, bytes([error]))
+
+
+def _next(seq: int) -> int:
+    """The sequence number of the answer to `seq` (16 bits, wrapping)."""
+    return (seq + 1) & 0xFFFF
