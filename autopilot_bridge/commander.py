@@ -144,18 +144,18 @@ class Commander:
         # the hold modes a position, OFFBOARD a setpoint stream, MISSION a mission. LAND and RTL on
         # the ground are allowed there too; only arming in them is not (see preflight_failure).
         if mode == NavState.AUTO_RTL and not self.home.valid:
-            return self.deny("RTL denied: no home position")
+            return self.deny("RTL denied: no home position", TEMPORARILY_REJECTED)
         if mode == NavState.AUTO_RTL and self.ceiling_above_home(self.home.position[:2]) < 0.0:
             distance = float(np.linalg.norm(self.home.position - self.anchor()))
-            return self.deny(f"RTL denied: home {distance:.1f} m from anchor")
+            return self.deny(f"RTL denied: home {distance:.1f} m from anchor", TEMPORARILY_REJECTED)
         if mode == NavState.OFFBOARD and link.offboard_age > OFFBOARD_STREAM_MAX_AGE:
-            return self.deny("Offboard denied: no setpoint stream")
+            return self.deny("Offboard denied: no setpoint stream", TEMPORARILY_REJECTED)
         if mode == NavState.AUTO_MISSION and not self.navigator.mission.items:
-            return self.deny("Mission denied: no mission")
+            return self.deny("Mission denied: no mission", TEMPORARILY_REJECTED)
         if mode == NavState.AUTO_TAKEOFF:
             return self.takeoff(math.nan)
         if mode in (NavState.POSCTL, NavState.AUTO_LOITER) and not self._position_ok():
-            return self.deny("Hold denied: no position estimate")
+            return self.deny("Hold denied: no position estimate", TEMPORARILY_REJECTED)
         self._switch(mode)
         return OK
 

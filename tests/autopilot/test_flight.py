@@ -12,7 +12,7 @@ from closed_loop import ClosedLoop
 
 from autopilot_bridge import geo
 from autopilot_bridge import mission as m
-from autopilot_bridge.commander import ACCEPTED, DENIED
+from autopilot_bridge.commander import ACCEPTED, DENIED, TEMPORARILY_REJECTED
 from autopilot_bridge.rotation import to_euler
 from autopilot_bridge.topics import LandedState, NavState
 
@@ -224,7 +224,7 @@ def test_offboard_needs_a_stream_and_its_loss_is_a_failsafe():
     c = cl.stack.commander
     link = cl.stack.link
     link.offboard_age = math.inf
-    assert c.set_mode(NavState.OFFBOARD, link).result == DENIED
+    assert c.set_mode(NavState.OFFBOARD, link).result == TEMPORARILY_REJECTED  # as PX4
     o = cl.stack.navigator.offboard
     o.position = c.home.position + np.array([1.0, 0.0, -3.0])
     o.velocity = np.full(3, math.nan)
