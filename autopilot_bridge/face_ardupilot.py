@@ -108,6 +108,7 @@ CAPABILITIES = (
     | apm.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | apm.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | apm.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | apm.MAV_PROTOCOL_CAPABILITY_FTP  # the shared read-only subset (mavlink_ftp): a NAK at once for the rest
 )
 
 # ArduPilot's stream groups (GCS_MAVLINK_Parameters in ArduCopter/GCS_Mavlink.cpp: SRn_<group>) and
@@ -379,6 +380,8 @@ class ArduPilotFace(Face):
             return self._refused("Takeoff: motors not armed")
         if self.mode() != GUIDED:
             return self._refused("Takeoff: requires GUIDED mode")
+        if cmd.flying:  # ArduCopter takes off only from the ground (land_complete)
+            return self._refused("Takeoff: already flying")
         if not math.isfinite(relative):
             return self._refused("Takeoff: altitude is not a number", DENIED)
         if not cmd.home.valid:
