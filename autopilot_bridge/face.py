@@ -5,7 +5,7 @@ commander and failsafes underneath are the same. `mavlink_gcs` keeps the shared 
 (streams, parameters, missions, commands, offboard) and asks the face first at a few points: a
 message handler, a command, a message builder, a status text, the parameter list, the stream
 rates. Where the face has nothing to say (None), the shared machinery answers, and that shared
-behaviour is PX4's, so the PX4 face is the thin one.
+behaviour is PX4's, so the PX4 face is the thin one (heartbeat, modes, version).
 """
 
 from __future__ import annotations

@@ -97,16 +97,6 @@ ON_REQUEST_ONLY = ("AUTOPILOT_VERSION",)
 # The tether telemetry, NAMED_VALUE_FLOAT names (at most 10 characters).
 TETHER_VALUES = ("TET_TENS", "TET_ANG", "TET_AZ")
 
-CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-    | mavlink.MAV_PROTOCOL_CAPABILITY_FTP
-)
 
 SENSORS_PRESENT = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -391,14 +381,6 @@ class MavlinkGcs:
         result = self.command(ls, address, sender, int(msg.command), p, int(msg.frame))
         self._ack(ls, address, sender, msg.command, result)
 
-    def _on_set_mode(self, ls, msg, address, sender) -> None:
-        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            result = self.stack.commander.deny("SET_MODE without custom mode not supported")
-        else:
-            main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
-            result = self.stack.commander.set_mode(NavState.from_main_sub(main, sub), self.stack.link)
-        self._ack(ls, address, sender, mavlink.MAV_CMD_DO_SET_MODE, result)
-
     def command(
         self, ls: LinkState, address, sender, command: int, p: list[float], frame: int | None
     ) -> CommandResult:
@@ -424,12 +406,6 @@ class MavlinkGcs:
             return cmd.return_to_launch()
         if command == m.MAV_CMD_NAV_LOITER_UNLIM:
             return cmd.set_mode(NavState.AUTO_LOITER, self.stack.link)
-        if command == m.MAV_CMD_DO_SET_MODE:
-            if not (math.isfinite(p[0]) and int(p[0]) & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
-                return cmd.deny("DO_SET_MODE needs a custom mode")
-            if not (math.isfinite(p[1]) and math.isfinite(p[2])):
-                return cmd.deny("DO_SET_MODE: mode is not a number")
-            return cmd.set_mode(NavState.from_main_sub(int(p[1]), int(p[2])), self.stack.link)
         if command == m.MAV_CMD_DO_REPOSITION:
             return self._reposition(p, frame)
         if command == m.MAV_CMD_DO_CHANGE_SPEED:
@@ -736,21 +712,6 @@ class MavlinkGcs:
     def _sim_alive(self) -> bool:
         return self.clock() - self.last_sim_wall < KEEPALIVE_S
 
-    def _build_heartbeat(self):
-        cmd = self.stack.commander
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
-            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if cmd.armed else 0
-        )
-        if not self._sim_alive() or not self.stack.estimator.estimate.attitude_valid:
-            state = mavlink.MAV_STATE_BOOT if not self._sim_alive() else mavlink.MAV_STATE_STANDBY
-        elif any(f.active for f in cmd.failsafes.values()):
-            state = mavlink.MAV_STATE_CRITICAL
-        else:
-            state = mavlink.MAV_STATE_ACTIVE if cmd.armed else mavlink.MAV_STATE_STANDBY
-        yield self._mav().heartbeat_encode(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, cmd.mode.custom_mode, state
-        )
-
     def _build_sys_status(self):
         health = self.stack.estimator.health() if self._sim_alive() else {}
         cmd = self.stack.commander
@@ -934,14 +895,6 @@ class MavlinkGcs:
                 else mavlink.MISSION_STATE_ACTIVE
             )
         yield self._mav().mission_current_encode(store.current, len(store.items), state)
-
-    def _build_autopilot_version(self):
-        """PX4's version (px4_identity says which and why), ours in the custom version fields."""
-        px4 = px4_identity.packed_version(*px4_identity.PX4_VERSION)
-        ours = px4_identity.custom_version()
-        yield self._mav().autopilot_version_encode(
-            CAPABILITIES, px4, px4, 0, 0, ours, ours, [0] * 8, 0, 0, 0x7E75_5157
-        )
 
     def _build_protocol_version(self):
         yield px4_identity.protocol_version()
