@@ -175,6 +175,31 @@ def test_guided_takeoff_goto_yaw_body_offset_rtl_and_disarm_delay(ardu):
     )
     gcs.wait(near(3.0, 2.0, 3.0), ("GLOBAL_POSITION_INT",), 60.0, "2 m forward = east")
 
+    # A global target above terrain (flat here: above home), then a velocity stream: GUIDED throughout,
+    # and when the stream stops the vehicle holds (ArduCopter's guided timeout).
+    lat, lon, _ = geo.to_geodetic(3.0, 0.0, 0.0, lat0, lon0, alt0)
+    gcs.mav.set_position_target_global_int_send(
+        0, 1, 1, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, 0b0000_1111_1111_1000, round(lat * 1e7),
+        round(lon * 1e7), 3.5, 0, 0, 0, 0, 0, 0, 0, 0,
+    )
+    gcs.wait(near(3.0, 0.0, 3.5), ("GLOBAL_POSITION_INT",), 60.0, "back to 3 m north, 3.5 m up")
+    start = sim_seconds(gcs)
+    while sim_seconds(gcs) - start < 2.0:  # 0.5 m/s south for 2 s of simulated time
+        gcs.mav.set_position_target_local_ned_send(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b0000_1111_1100_0111, 0, 0, 0, -0.5, 0, 0, 0, 0, 0, 0, 0
+        )
+    gcs.wait(mode_is(GUIDED), ("HEARTBEAT",), 5.0, "GUIDED while following velocities")
+    gcs.wait(lambda m: "offboard lost" in m.text, ("STATUSTEXT",), 30.0, "the stream stopping")
+    gcs.wait(mode_is(GUIDED), ("HEARTBEAT",), 5.0, "GUIDED, holding, after the stream")
+    first = gcs.position()
+    n_stop, _ = geo.to_local(first.lat * 1e-7, first.lon * 1e-7, 0.0, lat0, lon0, 0.0)[:2]
+    assert n_stop < 2.8  # it moved south
+    start = sim_seconds(gcs)
+    while sim_seconds(gcs) - start < 3.0:
+        held = gcs.position()
+        n, _ = geo.to_local(held.lat * 1e-7, held.lon * 1e-7, 0.0, lat0, lon0, 0.0)[:2]
+        assert abs(n - n_stop) < 0.6  # and holds
+
     # RTL: up to RTL_ALT (6 m), home, down, and disarmed DISARM_DELAY (simulated) seconds after touchdown.
     assert gcs.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, RTL).result == M.MAV_RESULT_ACCEPTED
     gcs.wait(mode_is(RTL), ("HEARTBEAT",), 5.0, "RTL")
