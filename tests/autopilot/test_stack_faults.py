@@ -7,14 +7,19 @@ pytestmark = pytest.mark.integration
 M = mavutil.mavlink
 
 
-def test_gps_loss_in_flight_is_an_estimator_failsafe_that_lands(tmp_path):
-    stack = Stack(tmp_path, zenoh=True)
-    gcs = Gcs(stack.gcs_remote)
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_gps_loss_in_flight_is_an_estimator_failsafe_that_lands(tmp_path, personality):
+    stack = Stack(tmp_path, zenoh=True, personality=personality)
+    gcs = Gcs.of(stack)
     try:
         gcs.connect()
         gcs.take_off()
         stack.inject("gps-loss")
-        gcs.wait(gcs.mode_is(4, 6), ("HEARTBEAT",), 30.0, "AUTO.LAND")
+        gcs.wait(gcs.in_mode("land"), ("HEARTBEAT",), 30.0, "LAND")
+        if gcs.ardupilot:  # what DroneKit's ekf_ok and is_armable read
+            gcs.wait(
+                lambda m: not m.flags & M.EKF_PRED_POS_HORIZ_ABS, ("EKF_STATUS_REPORT",), 10.0, "EKF not ok"
+            )
         assert any("estimator unhealthy" in t for t in gcs.texts)
         status = gcs.wait(lambda m: True, ("SYS_STATUS",), 10.0, "SYS_STATUS")
         assert not status.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_GPS
