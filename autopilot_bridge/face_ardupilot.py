@@ -302,11 +302,12 @@ class ArduPilotFace(Face):
             self.selected = REPORTED[nav]
         return self.selected
 
-    def _refused(self, text: str, result: int = FAILED) -> CommandResult:
-        """Refuse with the text ArduPilot would send, replacing the flight stack's own wording."""
+    def _refused(self, text: str, result: int = FAILED, since: int | None = None) -> CommandResult:
+        """Refuse with the text ArduPilot would send; `since`: the flight stack's own wording of the
+        refusal (its texts from that index on) is replaced."""
         cmd = self.gcs.stack.commander
-        while cmd.texts and cmd.texts[-1][0] == WARNING:  # the commander's reason, said just now
-            cmd.texts.pop()
+        if since is not None:
+            del cmd.texts[since:]
         cmd.say(WARNING, text)
         return CommandResult(result, text)
 
@@ -325,9 +326,10 @@ class ArduPilotFace(Face):
         if number == current:
             return CommandResult(ACCEPTED)
         if cmd.mode not in STAYS[number] or number == BRAKE:
+            said = len(cmd.texts)
             result = cmd.set_mode(FLOWN[number], stack.link)
             if not result.accepted:
-                return self._refused(f"Mode change to {name} failed: {_reason(result.reason)}")
+                return self._refused(f"Mode change to {name} failed: {_reason(result.reason)}", since=said)
         self.selected = number
         return CommandResult(ACCEPTED)
 
@@ -421,9 +423,10 @@ class ArduPilotFace(Face):
             relative = True
         else:
             return False, f"Guided target ignored: frame {frame} not supported"
+        said = len(cmd.texts)
         result = cmd.reposition(lat, lon, alt, relative, math.nan, math.nan)
         if not result.accepted:
-            cmd.texts.pop()
+            del cmd.texts[said:]  # said again below, as a guided target
             return False, result.reason.replace("Reposition", "Guided target")
         self.selected = GUIDED
         return True, ""
