@@ -15,8 +15,10 @@ import sys
 import time
 from pathlib import Path
 
+from autopilot_bridge.flight_log import FlightLog, LogDirectory
 from autopilot_bridge.flight_stack import FlightStack
 from autopilot_bridge.hil_link import HilLink
+from autopilot_bridge.log_transfer import LogTransfer
 from autopilot_bridge.mavlink_gcs import LinkState, MavlinkGcs
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.scheduler import RateDivider
@@ -84,6 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=VALUE",
         help="set one parameter at start (repeatable; applied after --params)",
     )
+    ap.add_argument(
+        "--log-dir",
+        type=Path,
+        default=Path("logs"),
+        help="where each armed period's ULog goes, as DIR/YYYY-MM-DD/HH_MM_SS.ulg (default logs/)",
+    )
     ap.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return ap
 
@@ -124,6 +132,9 @@ class Autopilot:
         self.gcs_link = UdpLink("gcs", (args.bind, args.gcs_port), args.gcs_remote)
         self.api_link = UdpLink("api", (args.bind, args.api_port), args.api_remote)
         self.gcs = MavlinkGcs(self.stack, self.gcs_link, self.api_link)
+        self.flight_log = FlightLog(args.log_dir, self.stack)
+        self.gcs.text_listeners.append(self.flight_log.on_text)
+        self.gcs.log_transfer = LogTransfer(LogDirectory(args.log_dir), self.flight_log.current_file)
         self.selector = selectors.DefaultSelector()
         for ls in self.gcs.links:
             self.selector.register(ls.link.sock, selectors.EVENT_READ, ls)
@@ -165,6 +176,7 @@ class Autopilot:
                 if self.hil_heartbeat.due(sample.time_usec):
                     self.hil.write_heartbeat()
                 self.gcs.tick(sample.time_usec)
+                self.flight_log.on_step(sample)
             elif isinstance(sample, GpsSample):
                 self.stack.on_gps(sample)
             else:
@@ -182,7 +194,7 @@ class Autopilot:
         while self.running:
             now = time.monotonic()
             self._connect(now)
-            events = self.selector.select(timeout=0.05)
+            events = self.selector.select(timeout=0.002 if self.gcs.log_transfer.active else 0.05)
             start = time.monotonic()
             for key, _ in events:
                 if key.data == "hil":
@@ -195,6 +207,7 @@ class Autopilot:
             self.gcs.poll()
             self._account(start)
         self.hil.close()
+        self.flight_log.close()
         for ls in self.gcs.links:
             ls.link.close()
         log.info("autopilot stopped")

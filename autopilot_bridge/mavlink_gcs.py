@@ -29,6 +29,8 @@ from autopilot_bridge.commander import (
     CommandResult,
 )
 from autopilot_bridge.flight_stack import FlightStack
+from autopilot_bridge.log_transfer import MESSAGES as LOG_MESSAGES
+from autopilot_bridge.log_transfer import LogTransfer
 from autopilot_bridge.mission import (
     MissionItem,
     SendAck,
@@ -194,6 +196,8 @@ class MavlinkGcs:
         self.load_permille = 0
         self._bad_setpoint_text_wall = -math.inf
         self._after_ack: list[tuple[LinkState, str, tuple[str, int] | None]] = []
+        self.log_transfer: LogTransfer | None = None  # the MAVLink log protocol (log_transfer.py)
+        self.text_listeners: list[Callable[[int, str], None]] = []  # e.g. the flight log
 
     # ---- the clock ticks ----------------------------------------------------------------
     def tick(self, now_us: int) -> None:
@@ -236,6 +240,8 @@ class MavlinkGcs:
         for reply in self.stack.mission.poll(wall):
             for ls in self.links:
                 self._mission_reply(ls, reply, None, (0, 0))
+        if self.log_transfer is not None:
+            self.log_transfer.poll()
 
     def _update_link_status(self, wall: float) -> None:
         status = self.stack.link
@@ -248,6 +254,8 @@ class MavlinkGcs:
         texts, cmd.texts = cmd.texts, []
         for severity, text in texts:
             log.info("statustext: %s", text)
+            for listener in self.text_listeners:
+                listener(severity, text)
             self.broadcast(self._mav().statustext_encode(severity, text.encode()[:50]))
         events, cmd.events_out = cmd.events_out, []
         for event in events:
@@ -281,6 +289,10 @@ class MavlinkGcs:
         if getattr(msg, "target_component", 0) not in (0, COMPONENT_ID):
             return  # addressed to another component of this system (a camera, a gimbal)
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind in LOG_MESSAGES:
+            if self.log_transfer is not None:
+                self.log_transfer.handle(ls.link, msg, address)
+            return
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
             self._update_link_status(self.clock())  # a setpoint and a mode switch may share one read
