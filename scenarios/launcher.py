@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--duration", type=float, default=0.0, help="stop everything after this many wall seconds"
     )
     ap.add_argument("--status-interval", type=float, default=0.5, help="seconds between status updates")
+    ap.add_argument(
+        "--log-dir", default="logs", help="the autopilot's ULog directory (DIR/YYYY-MM-DD/HH_MM_SS.ulg)"
+    )
     return ap
 
 
@@ -124,6 +127,8 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         str(args.api_port),
         "--api-remote",
         f"127.0.0.1:{args.mavsdk_port}",
+        "--log-dir",
+        args.log_dir,
         "--log-level",
         "WARNING",
     ]

@@ -180,6 +180,8 @@ class Stack:
                 f"127.0.0.1:{p.api_remote}",
                 "--params",
                 str(self.params_file),
+                "--log-dir",
+                str(self.dir / "logs"),
                 "--log-level",
                 "INFO",
             ],

@@ -41,6 +41,7 @@ class Stack:
         self.gcs_remote, self.api_remote = free_port(), free_port()
         self.gcs_port, self.api_port = free_port(), free_port()
         self.autopilot_args = autopilot_args
+        self.log_dir = tmp / "logs"  # the autopilot's ULogs (a later --log-dir in autopilot_args wins)
         self._logs: list = []
         self.sim = subprocess.Popen(
             [
@@ -86,6 +87,8 @@ class Stack:
                 f"127.0.0.1:{self.gcs_remote}",
                 "--api-remote",
                 f"127.0.0.1:{self.api_remote}",
+                "--log-dir",
+                str(self.log_dir),
                 "--log-level",
                 "WARNING",
                 *self.autopilot_args,

@@ -191,7 +191,7 @@ def test_full_disk_warns_once_and_flies_on(tmp_path):
     """/dev/full fails every write with ENOSPC, as a full disk does."""
     if not os.path.exists("/dev/full"):
         pytest.fail("/dev/full is needed to reproduce a full disk")
-    cl = LoggedLoop(tmp_path, opener=lambda path: open("/dev/full", "wb", buffering=0))  # noqa: SIM115
+    cl = LoggedLoop(tmp_path, opener=lambda path: open("/dev/full", "wb", buffering=0))
     fly(cl)
     cl.run(3.0)  # several blocks' worth of data after the first failure
     assert cl.altitude == pytest.approx(5.0, abs=0.5)
