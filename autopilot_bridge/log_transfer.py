@@ -18,6 +18,8 @@ Streaming is paced by `poll`: at most BURST messages per call, sent to the reque
 from __future__ import annotations
 
 import logging
+import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +31,9 @@ from autopilot_bridge.flight_log import LogDirectory, LogEntry
 log = logging.getLogger(__name__)
 
 CHUNK = 90  # LOG_DATA payload
-BURST = 48  # LOG_DATA per poll: about 4 kB, a fraction of a millisecond of the loop
+BURST = 48  # LOG_DATA per poll at most: about 4 kB, a fraction of a millisecond of the loop
+RATE_BYTES_PER_S = 150_000  # LOG_DATA bytes per wall second: MAVProxy 1.8.75 keeps up with about this
+MAX_PENDING = 64
 LIST_BURST = 32
 MESSAGES = ("LOG_REQUEST_LIST", "LOG_REQUEST_DATA", "LOG_REQUEST_END", "LOG_ERASE")
 
@@ -53,13 +57,24 @@ class _Sending:
 
 
 class LogTransfer:
-    def __init__(self, directory: LogDirectory, busy: Callable[[], Path | None] = lambda: None) -> None:
+    def __init__(
+        self,
+        directory: LogDirectory,
+        busy: Callable[[], Path | None] = lambda: None,
+        clock: Callable[[], float] = time.monotonic,
+        bytes_per_s: float = RATE_BYTES_PER_S,
+    ) -> None:
         self.directory = directory
         self.busy = busy  # the log being written now, which LOG_ERASE must spare
         self.entries: list[LogEntry] | None = None  # the snapshot the last listing numbered
         self.listing: _Listing | None = None
         self.sending: _Sending | None = None
+        self.pending: deque[tuple[int, int]] = deque(maxlen=MAX_PENDING)  # more ranges of the same log
         self.mav = mavlink.MAVLink(None)
+        self.clock = clock
+        self.bytes_per_s = bytes_per_s
+        self.budget = 0.0  # bytes that may go out now (token bucket, refilled by the wall clock)
+        self.last_refill = clock()
 
     @property
     def active(self) -> bool:
@@ -82,6 +97,7 @@ class LogTransfer:
     def _stop(self) -> None:
         self.listing = None
         self.sending = None
+        self.pending.clear()
         self.directory.release()
 
     def _request_list(self, link, address, start: int, end: int) -> None:
@@ -110,10 +126,19 @@ class LogTransfer:
             return
         entry = LogEntry(entry.path, size, entry.time_utc)
         if offset >= size:
-            self.sending = None
             link.send(self._data(log_id, offset, b""), address)
             return
         end = size if count >= size - offset else offset + count
+        s = self.sending
+        if s is not None and s.log_id == log_id and s.address == address:
+            # A re-request while streaming the same log: queue it rather than cut the stream off, so
+            # MAVProxy's batch of gap requests is answered in one pass (PX4 keeps only the last one).
+            if not (s.offset <= offset and end <= s.end) and (offset, end) not in self.pending:
+                self.pending.append((offset, end))
+            return
+        self.pending.clear()
+        if s is None:
+            self.budget = min(self.budget, BURST * CHUNK)
         self.sending = _Sending(link, address, log_id, entry, offset, end)
 
     def _data(self, log_id: int, offset: int, chunk: bytes):
@@ -135,7 +160,13 @@ class LogTransfer:
         s = self.sending
         if s is None:
             return
-        want = min(BURST * CHUNK, s.end - s.offset)
+        now = self.clock()
+        self.budget = min(self.budget + (now - self.last_refill) * self.bytes_per_s, BURST * CHUNK)
+        self.last_refill = now
+        want = min(int(self.budget) // CHUNK * CHUNK, s.end - s.offset)
+        if want <= 0:
+            return
+        self.budget -= want
         try:
             block = self.directory.read(s.entry.path, s.offset, want)
         except OSError as exc:
@@ -148,3 +179,6 @@ class LogTransfer:
             s.offset += len(chunk)
         if len(block) < want or s.offset >= s.end:
             self.sending = None
+            if self.pending:
+                offset, end = self.pending.popleft()
+                self.sending = _Sending(s.link, s.address, s.log_id, s.entry, offset, min(end, s.entry.size))

@@ -189,8 +189,9 @@ def test_mavproxy_log_list_and_download(flown, tmp_path):
         m = proxy.expect(r"Log 0\s+numLogs 1\s+lastLog 0\s+size (\d+)")
         assert int(m.group(1)) == len(expected)
         proxy.run("log download 0 flight.ulg")
-        m = proxy.expect(r"Finished downloading flight\.ulg \((\d+) bytes", timeout=120)
+        m = proxy.expect(r"Finished downloading flight\.ulg \((\d+) bytes ([\d.]+) seconds", timeout=120)
         assert int(m.group(1)) == len(expected)
+        print("MAVProxy:", proxy.proc.after, proxy.proc.buffer[:80])
     finally:
         proxy.close()
         flown.gcs = Gcs(stack.gcs_remote)  # the port is free again: a ground station for the rest
