@@ -72,9 +72,8 @@ def flown(tmp_path_factory):
 
 
 def topic(ulog, name):
-    matches = [d for d in ulog.data_list if d.name == name]
-    assert matches, f"{name} missing; have {sorted(d.name for d in ulog.data_list)}"
-    return matches[0].data
+    assert name in {d.name for d in ulog.data_list}, f"{name} missing"
+    return ulog.get_dataset(name).data  # as docs/telemetry.md shows it
 
 
 def test_file_lands_in_px4_layout(flown):
