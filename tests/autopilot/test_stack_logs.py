@@ -6,13 +6,15 @@ download it byte for byte; bad requests get PX4's answers; the log list survives
 
 import math
 import re
+import socket
+import subprocess
 import sys
 import time
 
 import pexpect
 import pytest
 from pyulog import ULog
-from stack_procs import Gcs, Stack, mavutil
+from stack_procs import ROOT, TETHERSIM, Gcs, Stack, free_port, mavutil
 
 from autopilot_bridge.params import ParamTable
 
@@ -272,3 +274,57 @@ def test_unwritable_log_dir_warns_and_flight_goes_on(tmp_path):
         stack.stop()
     assert "flying on without a log" in (tmp_path / "autopilot.log").read_text()
 
+
+
+def download(gcs, log_id: int, size: int, timeout: float = 60.0) -> bytes:
+    """The whole log, asked for at once, with whatever got lost re-requested after a quiet 0.5 s."""
+    data, have = bytearray(size), set()
+    chunks = math.ceil(size / CHUNK)
+    gcs.mav.log_request_data_send(1, 1, log_id, 0, 0xFFFFFFFF)
+    deadline = time.monotonic() + timeout
+    while len(have) < chunks:
+        assert time.monotonic() < deadline, f"{chunks - len(have)} chunks missing"
+        msg = gcs.recv(("LOG_DATA",), timeout=0.5)
+        if msg is None:
+            first = min(set(range(chunks)) - have)
+            gcs.mav.log_request_data_send(1, 1, log_id, first * CHUNK, 0xFFFFFFFF)
+            continue
+        if msg.id == log_id and msg.count:
+            data[msg.ofs : msg.ofs + msg.count] = bytes(msg.data[: msg.count])
+            have.add(msg.ofs // CHUNK)
+    gcs.mav.log_request_end_send(1, 1)
+    return bytes(data)
+
+
+def test_tethersim_up_flight_leaves_a_ulog_a_gcs_downloads(tmp_path):
+    """The issue's "done when": a flight with `tethersim up` leaves a ULog pyulog reads and a ground
+    station downloads byte for byte."""
+    qgc_port = free_port()
+    log_dir = tmp_path / "logs"
+    args = ["--speed", "0", "--no-zenoh", "--log-dir", str(log_dir), "--status-interval", "5"]
+    for option in ("--gcs-port", "--qgc-port", "--api-port", "--mavsdk-port"):
+        args += [option, str(qgc_port if option == "--qgc-port" else free_port())]
+    args += ["--sim-port", str(free_port(socket.SOCK_STREAM))]
+    with open(tmp_path / "up.log", "wb") as out:
+        up = subprocess.Popen([*TETHERSIM, "up", *args], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+        gcs = Gcs(qgc_port)
+        try:
+            gcs.connect(timeout=90.0)
+            gcs.take_off()
+            gcs.command(M.MAV_CMD_NAV_LAND)
+            gcs.wait_disarmed(timeout=90.0)
+            deadline = time.monotonic() + 30.0
+            while not (log_dir.is_dir() and any(closed_log(p) for p in log_dir.rglob("*.ulg"))):
+                assert time.monotonic() < deadline, "no closed ULog after disarming"
+                time.sleep(0.2)
+            (path,) = log_dir.rglob("*.ulg")
+            entries, _ = list_logs(gcs)
+            assert entries[0].size == path.stat().st_size
+            assert download(gcs, 0, entries[0].size) == path.read_bytes()
+        finally:
+            gcs.close()
+            up.terminate()
+            up.wait(30)
+    ulog = ULog(str(path))
+    lpos = ulog.get_dataset("vehicle_local_position").data
+    assert -lpos["z"].min() > 2.0 and -lpos["z"][-1] < 0.5
