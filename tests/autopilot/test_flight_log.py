@@ -197,3 +197,15 @@ def test_full_disk_warns_once_and_flies_on(tmp_path):
     warnings = [t for s, t in cl.texts if s == 4 and t.startswith("Logging failed")]
     assert warnings == ["Logging failed: No space left on device"], cl.texts
     cl.flight_log.close()
+
+
+def test_encoder_refuses_malformed_topics():
+    from autopilot_bridge.ulog import Topic
+
+    with pytest.raises(ValueError, match="first field must be uint64_t timestamp"):
+        Topic("bad", (("float", "x"),))
+    with pytest.raises(ValueError, match="unknown ULog type 'float32'"):
+        Topic("bad", (("uint64_t", "timestamp"), ("float32", "x")))
+    good = Topic("good", (("uint64_t", "timestamp"), ("float[3]", "v")))
+    with pytest.raises(ValueError, match="array of 3 expected, got 2"):
+        good.pack((0, [1.0, 2.0]))

@@ -201,6 +201,37 @@ def test_mavproxy_log_list_and_download(flown, tmp_path):
     assert (tmp_path / "flight.ulg").read_bytes() == expected
 
 
+def test_mavsdk_log_files_download(flown, tmp_path):
+    """MAVSDK 4's LogFiles plugin on the API link: the entry list, then the download, byte for byte."""
+    import asyncio
+
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.log_files import LogFilesAsync, LogFilesResult
+
+    expected = log_files(flown.stack)[0].read_bytes()
+    target = tmp_path / "mavsdk.ulg"
+
+    async def run():
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://0.0.0.0:{flown.stack.api_remote}")
+            drone = await mavsdk.first_autopilot(timeout_s=60.0)
+            assert drone is not None
+            plugin = LogFilesAsync(drone)
+            entries = await asyncio.wait_for(plugin.get_entries(), 30.0)
+            assert [e.size_bytes for e in entries] == [len(expected)]
+
+            async def download():
+                return [item async for item in plugin.download_log_file(entries[0], str(target))]
+
+            results = await asyncio.wait_for(download(), 120.0)
+            assert results[-1][0] == LogFilesResult.SUCCESS
+            assert results[-1][1].progress == pytest.approx(1.0)
+
+    asyncio.run(run())
+    assert target.read_bytes() == expected
+
+
 def test_request_for_a_missing_log_is_ignored(flown):
     """PX4: "Requested log %u but we only have %u", no LOG_DATA; the next good request is answered."""
     stack, gcs = flown.stack, flown.gcs
@@ -237,14 +268,17 @@ def test_logs_list_across_restarts(flown):
 
 def test_erase_during_download_stops_it_and_empties_the_list(flown):
     stack, gcs = flown.stack, flown.gcs
-    list_logs(gcs)
+    entries, _ = list_logs(gcs)
+    chunks = math.ceil(entries[0].size / CHUNK)
     gcs.mav.log_request_data_send(1, 1, 0, 0, 0xFFFFFFFF)
     gcs.wait(lambda m: m.ofs > 0, ("LOG_DATA",), 10.0, "a download under way")
     gcs.mav.log_erase_send(1, 1)
+    received = 2
     deadline = time.monotonic() + 1.0
     while time.monotonic() < deadline:  # what was already on the wire may still arrive
-        gcs.recv(("LOG_DATA",), timeout=0.1)
+        received += gcs.recv(("LOG_DATA",), timeout=0.1) is not None
     assert gcs.recv(("LOG_DATA",), timeout=2.0) is None
+    assert received < chunks / 2  # the erase cut the download short (it takes > 1 s at 150 kB/s)
     entries, first = list_logs(gcs)
     assert entries == {} and first.num_logs == 0
     assert log_files(stack) == []
