@@ -12,7 +12,9 @@ single LOG_DATA with count 0 at that offset (PX4 up to v1.14, `_log_send_data`; 
 which is what tells MAVProxy a log whose size is a multiple of 90 is complete. With no logs, the
 listing is one LOG_ENTRY with num_logs 0 (PX4 up to v1.14, and what QGC and MAVProxy read as "no logs").
 
-Streaming is paced by `poll`: at most BURST messages per call, sent to the requester only.
+Streaming is paced by `poll` on the wall clock (at most BURST messages per call), to the requester
+only, at a pace that suits the client's request pattern and backs off when it loses data (see
+RATE_OPEN_ENDED).
 """
 
 from __future__ import annotations
@@ -32,7 +34,15 @@ log = logging.getLogger(__name__)
 
 CHUNK = 90  # LOG_DATA payload
 BURST = 48  # LOG_DATA per poll at most: about 4 kB, a fraction of a millisecond of the loop
-RATE_BYTES_PER_S = 150_000  # LOG_DATA bytes per wall second: MAVProxy 1.8.75 keeps up with about this
+# LOG_DATA pace, payload bytes per wall second (PX4 paces by its link's configured data rate). A
+# client that asks for everything at once (MAVProxy: ofs 0, count 0xFFFFFFFF) learns of losses only
+# when the stream ends, so it gets what MAVProxy 1.8.75 keeps up with on a loaded machine; a client
+# that asks chunk by chunk (QGroundControl 46 kB, MAVSDK) paces itself, so it gets more. Within a
+# download the pace halves when the client asks again for data already sent (it lost some) and
+# climbs back by a quarter per second without, up to where it started.
+RATE_OPEN_ENDED = 80_000
+RATE_CHUNKED = 1_000_000
+RATE_MIN = 20_000
 MAX_PENDING = 64
 LIST_BURST = 32
 MESSAGES = ("LOG_REQUEST_LIST", "LOG_REQUEST_DATA", "LOG_REQUEST_END", "LOG_ERASE")
@@ -62,7 +72,6 @@ class LogTransfer:
         directory: LogDirectory,
         busy: Callable[[], Path | None] = lambda: None,
         clock: Callable[[], float] = time.monotonic,
-        bytes_per_s: float = RATE_BYTES_PER_S,
     ) -> None:
         self.directory = directory
         self.busy = busy  # the log being written now, which LOG_ERASE must spare
@@ -72,9 +81,13 @@ class LogTransfer:
         self.pending: deque[tuple[int, int]] = deque(maxlen=MAX_PENDING)  # more ranges of the same log
         self.mav = mavlink.MAVLink(None)
         self.clock = clock
-        self.bytes_per_s = bytes_per_s
+        self.bytes_per_s = float(RATE_OPEN_ENDED)
+        self.ceiling = float(RATE_OPEN_ENDED)  # the pace this download started at
         self.budget = 0.0  # bytes that may go out now (token bucket, refilled by the wall clock)
         self.last_refill = clock()
+        self.session: tuple[int, tuple[str, int]] | None = None  # (log id, requester) of the download
+        self.high_water = 0  # the furthest offset sent in this download
+        self.last_change = clock()  # when the pace last went up or down
 
     @property
     def active(self) -> bool:
@@ -97,6 +110,7 @@ class LogTransfer:
     def _stop(self) -> None:
         self.listing = None
         self.sending = None
+        self.session = None
         self.pending.clear()
         self.directory.release()
 
@@ -104,6 +118,7 @@ class LogTransfer:
         self.entries = self.directory.entries()
         n = len(self.entries)
         self.sending = None
+        self.session = None
         if n == 0:
             self.listing = None
             link.send(self.mav.log_entry_encode(0, 0, 0, 0, 0), address)
@@ -129,6 +144,13 @@ class LogTransfer:
             link.send(self._data(log_id, offset, b""), address)
             return
         end = size if count >= size - offset else offset + count
+        if self.session != (log_id, address):  # a new download: its first request sets the pace
+            self.session, self.high_water = (log_id, address), offset
+            self.ceiling = float(RATE_OPEN_ENDED if end == size else RATE_CHUNKED)
+            self.bytes_per_s = self.ceiling
+            self.last_change = self.clock()
+        elif offset < self.high_water:
+            self._slow_down()
         s = self.sending
         if s is not None and s.log_id == log_id and s.address == address:
             # A re-request while streaming the same log: queue it rather than cut the stream off, so
@@ -140,6 +162,13 @@ class LogTransfer:
         if s is None:
             self.budget = min(self.budget, BURST * CHUNK)
         self.sending = _Sending(link, address, log_id, entry, offset, end)
+
+    def _slow_down(self) -> None:
+        """The client asks again for data already sent: it is losing some. Once per half second."""
+        now = self.clock()
+        if now - self.last_change >= 0.5:
+            self.bytes_per_s = max(RATE_MIN, self.bytes_per_s / 2)
+            self.last_change = now
 
     def _data(self, log_id: int, offset: int, chunk: bytes):
         return self.mav.log_data_encode(log_id, offset, len(chunk), chunk.ljust(CHUNK, b"\0"))
@@ -161,6 +190,9 @@ class LogTransfer:
         if s is None:
             return
         now = self.clock()
+        if now - self.last_change >= 1.0:
+            self.bytes_per_s = min(self.ceiling, self.bytes_per_s * 1.25)
+            self.last_change = now
         self.budget = min(self.budget + (now - self.last_refill) * self.bytes_per_s, BURST * CHUNK)
         self.last_refill = now
         want = min(int(self.budget) // CHUNK * CHUNK, s.end - s.offset)
@@ -177,6 +209,7 @@ class LogTransfer:
             chunk = block[start : start + CHUNK]
             s.link.send(self._data(s.log_id, s.offset, chunk), s.address)
             s.offset += len(chunk)
+        self.high_water = max(self.high_water, s.offset)
         if len(block) < want or s.offset >= s.end:
             self.sending = None
             if self.pending:

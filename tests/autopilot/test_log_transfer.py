@@ -2,10 +2,11 @@
 messages packed and parsed by pymavlink, a link that records what it would send (no socket), a
 fake clock for the pacing. The same answers on the real stack: test_stack_logs.py."""
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot_bridge.flight_log import LogDirectory
-from autopilot_bridge.log_transfer import CHUNK, LogTransfer
+from autopilot_bridge.log_transfer import CHUNK, RATE_CHUNKED, RATE_OPEN_ENDED, LogTransfer
 
 ADDRESS = ("127.0.0.1", 14550)
 
@@ -98,21 +99,24 @@ def test_data_in_order_in_90_byte_chunks(tmp_path):
 
 
 def test_a_range_and_re_requests_are_answered(tmp_path):
-    paths, clock, t, link = setup(tmp_path, [5000])
+    size = 20_000
+    paths, clock, t, link = setup(tmp_path, [size])
     content = paths[0].read_bytes()
     t.handle(link, request("LOG_REQUEST_DATA", id=0, ofs=900, count=270), ADDRESS)
     assert [m.ofs for m in drain(t, clock, link)] == [900, 990, 1080]
     t.handle(link, request("LOG_REQUEST_DATA", id=0, ofs=0, count=0xFFFFFFFF), ADDRESS)
     clock.now += 0.01
     t.poll()
+    ahead = t.sending.offset
+    assert 180 < ahead < size - 2000
     # MAVProxy's batch of gap requests arrives while the stream runs: every gap gets answered
-    for ofs in (180, 3600, 4500):
+    for ofs in (180, ahead + 900, ahead + 1800):
         t.handle(link, request("LOG_REQUEST_DATA", id=0, ofs=ofs, count=CHUNK), ADDRESS)
-    data = drain(t, clock, link)
+    data = link.take("LOG_DATA") + drain(t, clock, link)
     offsets = [m.ofs for m in data]
     assert offsets.count(180) == 2  # behind the stream: re-sent after it
-    assert offsets.count(3600) == 1 and offsets.count(4500) == 1  # still ahead: the stream brings them
-    assert set(offsets) == set(range(0, 5000, CHUNK))
+    assert offsets.count(ahead + 900) == 1 == offsets.count(ahead + 1800)  # ahead: the stream brings them
+    assert set(offsets) == set(range(0, size, CHUNK))
     for m in data:
         assert bytes(m.data[: m.count]) == content[m.ofs : m.ofs + m.count]
 
@@ -149,11 +153,35 @@ def test_end_stops_and_erase_spares_the_log_being_written(tmp_path):
     assert [(e.id, e.size, e.num_logs) for e in drain(t, clock, link, "LOG_ENTRY")] == [(0, 300, 1)]
 
 
-def test_pacing_follows_the_wall_clock(tmp_path):
-    _, clock, t, link = setup(tmp_path, [900_000])
-    t.handle(link, request("LOG_REQUEST_DATA", id=0, ofs=0, count=0xFFFFFFFF), ADDRESS)
-    for _ in range(100):  # one wall second in 10 ms turns
+def sent_in(t, clock, link, seconds: float) -> int:
+    for _ in range(round(seconds / 0.01)):  # 10 ms loop turns
         clock.now += 0.01
         t.poll()
-    sent = sum(m.count for m in link.take("LOG_DATA"))
-    assert 0.8 * t.bytes_per_s <= sent <= 1.05 * t.bytes_per_s
+    return sum(m.count for m in link.take("LOG_DATA"))
+
+
+def test_pacing_follows_the_wall_clock_and_adapts_to_losses(tmp_path):
+    _, clock, t, link = setup(tmp_path, [3_000_000])
+    t.handle(link, request("LOG_REQUEST_DATA", id=0, ofs=0, count=0xFFFFFFFF), ADDRESS)
+    rate = t.bytes_per_s  # everything at once (MAVProxy): the cautious pace
+    assert rate == RATE_OPEN_ENDED
+    assert 0.9 * rate <= sent_in(t, clock, link, 0.95) <= 1.0 * rate
+    # the client asks again for something already sent (it lost it): half the pace, once per 0.5 s
+    for ofs in (0, 900, 1800):
+        t.handle(link, request("LOG_REQUEST_DATA", id=0, ofs=ofs, count=CHUNK), ADDRESS)
+    assert t.bytes_per_s == pytest.approx(rate / 2)
+    assert 0.9 * rate / 2 <= sent_in(t, clock, link, 0.9) / 0.9 <= rate / 2
+    sent_in(t, clock, link, 0.2)  # a second without a re-request: a quarter faster, up to the start
+    assert t.bytes_per_s == pytest.approx(1.25 * rate / 2)
+    sent_in(t, clock, link, 3.0)
+    assert t.bytes_per_s == pytest.approx(rate)
+    # a request at the furthest offset sent (QGC's next chunk) is not a loss
+    t.handle(link, request("LOG_REQUEST_DATA", id=0, ofs=t.high_water, count=46_080), ADDRESS)
+    assert t.bytes_per_s == pytest.approx(rate)
+
+
+def test_a_chunked_client_gets_the_faster_pace(tmp_path):
+    _, clock, t, link = setup(tmp_path, [3_000_000])
+    t.handle(link, request("LOG_REQUEST_DATA", id=0, ofs=0, count=46_080), ADDRESS)
+    assert t.bytes_per_s == RATE_CHUNKED
+    assert sent_in(t, clock, link, 0.2) == 46_080

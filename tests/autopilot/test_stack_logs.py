@@ -193,7 +193,7 @@ def test_mavproxy_log_list_and_download(flown, tmp_path):
         proxy.run("log download 0 flight.ulg")
         m = proxy.expect(r"Finished downloading flight\.ulg \((\d+) bytes ([\d.]+) seconds", timeout=120)
         assert int(m.group(1)) == len(expected)
-        print("MAVProxy:", proxy.proc.after, proxy.proc.buffer[:80])
+        print("MAVProxy:", proxy.proc.after, proxy.proc.buffer[:60])
     finally:
         proxy.close()
         flown.gcs = Gcs(stack.gcs_remote)  # the port is free again: a ground station for the rest
