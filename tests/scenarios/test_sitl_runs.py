@@ -107,3 +107,15 @@ def _first_difference(a: bytes, b: bytes) -> str:
             cells = [(h, u, v) for h, u, v in zip(header, x.split(","), y.split(","), strict=False) if u != v]
             return f"rows {len(rows_a)} vs {len(rows_b)}; first difference at row {i}: {cells[:6]}"
     return f"rows {len(rows_a)} vs {len(rows_b)}"
+
+
+@pytest.mark.integration
+def test_the_autopilot_leaves_its_ulog_in_the_run_dir(two_hovers) -> None:
+    from pyulog import ULog
+
+    first, _, _ = two_hovers
+    (path,) = (first / "sitl" / "logs").rglob("*.ulg")
+    ulog = ULog(str(path))
+    lpos = ulog.get_dataset("vehicle_local_position").data
+    assert -lpos["z"].max() < 0.5 < -lpos["z"].min()  # from the ground up
+    assert ulog.logged_messages[0].message == "Armed"
