@@ -145,6 +145,7 @@ class FlightLog:
         self.lost_blocks = 0
         self.lost_since_us = -1
         self.path: Path | None = None  # the file asked for (the writer may add a suffix)
+        self.failed_while_armed = False  # an internal error ended this armed period's log
 
     @property
     def recording(self) -> bool:
@@ -190,9 +191,29 @@ class FlightLog:
             self.buffer.clear()
 
     def on_step(self, imu: ImuSample) -> None:
-        """Once per sensor sample, after the flight stack ran and its texts went out."""
+        """Once per sensor sample, after the flight stack ran and its texts went out. Never raises: a
+        fault in the logger ends this log with a warning, the flight goes on."""
+        try:
+            self._step(imu)
+        except Exception as exc:
+            self._abandon(exc)
+
+    def _abandon(self, exc: Exception) -> None:
+        log.exception("flight log: internal error; this armed period is not logged further")
+        if self.recorder is not None:  # keep what was recorded, and say in the log why it ends here
+            self.buffer += ulog.logged_string(3, self.stack.boot_usec, f"Logging stopped: {exc!r}")
+            self._flush()
+            self.writer.submit("close")
+        self.recorder = None
+        self.buffer.clear()
+        self.stack.commander.say(WARNING, f"Logging failed: {type(exc).__name__}"[:50])
+        self.failed_while_armed = True
+
+    def _step(self, imu: ImuSample) -> None:
         armed = self.stack.commander.armed
-        if armed and self.recorder is None:
+        if not armed:
+            self.failed_while_armed = False
+        if armed and self.recorder is None and not self.failed_while_armed:
             self._open()
         if self.recorder is not None:
             self.buffer += self.recorder.step(imu, self.stack.boot_usec)
@@ -204,10 +225,13 @@ class FlightLog:
 
     def on_text(self, severity: int, text: str) -> None:
         """Every STATUSTEXT the autopilot sends; logged while armed (the 'Armed' text included)."""
-        if self.stack.commander.armed and self.recorder is None:
-            self._open()
-        if self.recorder is not None:
-            self.buffer += self.recorder.text(severity, text, self.stack.boot_usec)
+        try:
+            if self.stack.commander.armed and self.recorder is None and not self.failed_while_armed:
+                self._open()
+            if self.recorder is not None:
+                self.buffer += self.recorder.text(severity, text, self.stack.boot_usec)
+        except Exception as exc:
+            self._abandon(exc)
 
     def _report_errors(self) -> None:
         while True:

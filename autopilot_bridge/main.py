@@ -2,7 +2,8 @@
 
 One thread, one event loop: wait on the simulator socket and both UDP links; every HIL_SENSOR runs
 one flight-software step and is answered with exactly one HIL_ACTUATOR_CONTROLS (lockstep), then
-the telemetry due at that simulated instant goes out; GCS input is handled as it arrives.
+the telemetry due at that simulated instant goes out; GCS input is handled as it arrives. The only
+other thread writes the flight log (flight_log.py), so the loop never waits on the disk.
 """
 
 from __future__ import annotations

@@ -209,3 +209,27 @@ def test_encoder_refuses_malformed_topics():
     good = Topic("good", (("uint64_t", "timestamp"), ("float[3]", "v")))
     with pytest.raises(ValueError, match="array of 3 expected, got 2"):
         good.pack((0, [1.0, 2.0]))
+
+
+def test_a_fault_in_the_logger_ends_the_log_not_the_flight(tmp_path, monkeypatch):
+    """A bug in a sampler (here: one made to raise) must not stop the control loop."""
+    cl = LoggedLoop(tmp_path)
+    calls = []
+
+    def broken(c):
+        calls.append(1)
+        raise ZeroDivisionError("a sampler bug")
+
+    broken_topic = log_topics.Logged(log_topics.TETHER_ESTIMATE, 25.0, broken)
+    monkeypatch.setattr(log_topics, "LOGGED", (*log_topics.LOGGED[:-1], broken_topic))
+    fly(cl)
+    assert cl.altitude == pytest.approx(5.0, abs=0.5)  # fly() took off to 5 m regardless
+    assert len(calls) == 1  # the log was given up at the first fault, not retried every step
+    assert [t for s, t in cl.texts if t.startswith("Logging failed")] == ["Logging failed: ZeroDivisionError"]
+    cl.flight_log.close()
+    (path,) = tmp_path.rglob("*.ulg")
+    ulog = ULog(str(path))  # what came before the fault is kept, and the log says why it ends
+    texts = [m.message for m in ulog.logged_messages]
+    assert texts[0] == "Armed" and texts[-1] == "Logging stopped: ZeroDivisionError('a sampler bug')"
+    assert ulog.logged_messages[-1].log_level == ord("3")  # MAV_SEVERITY_ERROR
+    assert "Takeoff complete" in [t for _, t in cl.texts] and "Takeoff complete" not in texts
