@@ -362,3 +362,35 @@ def test_tethersim_up_flight_leaves_a_ulog_a_gcs_downloads(tmp_path):
     ulog = ULog(str(path))
     lpos = ulog.get_dataset("vehicle_local_position").data
     assert -lpos["z"].min() > 2.0 and -lpos["z"][-1] < 0.5
+
+
+def test_with_signing_only_signed_log_requests_are_answered(tmp_path):
+    """With --signing-key-file, the log protocol sits behind the signature check like everything
+    else: an unsigned LOG_ERASE or LOG_REQUEST_LIST is ignored, a signed one is answered."""
+    import hashlib
+
+    key = hashlib.sha256(b"log test key").digest()
+    (tmp_path / "tethersim.key").write_text(key.hex() + "\n")
+    stack = Stack(tmp_path, autopilot_args=("--signing-key-file", str(tmp_path / "tethersim.key")))
+    gcs = Gcs(stack.gcs_remote)
+    gcs.conn.setup_signing(key, sign_outgoing=True)
+    stranger = mavutil.mavlink_connection(f"udpout:127.0.0.1:{stack.gcs_port}", source_system=254)
+    try:
+        gcs.connect()
+        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_ACCEPTED
+        deadline = time.monotonic() + 30.0
+        while not any(closed_log(p) for p in log_files(stack)):
+            assert time.monotonic() < deadline, "no log after arming and disarming"
+            time.sleep(0.2)
+        for _ in range(3):
+            stranger.mav.log_erase_send(1, 1)
+            stranger.mav.log_request_list_send(1, 1, 0, 0xFFFF)
+        assert stranger.recv_match(type="LOG_ENTRY", blocking=True, timeout=3.0) is None
+        assert len(log_files(stack)) == 1  # the unsigned erase did nothing
+        entries, first = list_logs(gcs)
+        assert first.num_logs == 1 and entries[0].size == log_files(stack)[0].stat().st_size
+    finally:
+        stranger.close()
+        gcs.close()
+        stack.stop()
