@@ -43,11 +43,12 @@ def node_kinematics(r, v, Q, W, links, pos, vel):
 
 @njit(cache=True, inline="always")
 def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension, reeling,
-                   reel_accel):
+                   reel_accel, drum_compliance):
     """Tension t_i in every link from the tridiagonal system; Thomas algorithm, O(n).
 
     When `reeling`, the last link's length is l(t) and its condition reads
-    q_n . (a_n - a_{n-1}) = l-ddot - l |w_n x q_n|^2 (docs/physics.md, section 8).
+    q_n . (a_n - a_{n-1}) = l-ddot - l |w_n x q_n|^2 (docs/physics.md, section 8), with
+    l-ddot = reel_accel + drum_compliance t_n: a drum turned by the tension (section 9).
     """
     n = Q.shape[0]
     for i in range(n):
@@ -77,6 +78,7 @@ def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs
         rhs[i] = d
     if reeling:
         rhs[n - 1] += reel_accel
+        diag[n - 1] -= drum_compliance
     # Forward elimination, back substitution (the matrix is negative definite: no pivoting needed).
     for i in range(1, n):
         ratio = lower[i] / diag[i - 1]
@@ -89,14 +91,14 @@ def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs
 
 @njit(cache=True, inline="always")
 def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work,
-          accel, d_omega, d_w, tension, reeling, reel_rate, reel_accel, density):
+          accel, d_omega, d_w, tension, reeling, reel_rate, reel_accel, density, drum_compliance):
     """Accelerations of the vehicle (accel row 0) and of every node, body angular acceleration, link
     angular accelerations and tensions, for the given state and inputs. Returns the smallest joint
     cosine and the anchor segment's tension.
 
     `work` is the tuple of scratch arrays `make_work` allocates. When `reeling`, the last link is paid
-    out at `reel_rate` (m/s) with `reel_accel` (m/s^2); cable of `density` (kg/m) joins its inboard
-    node at the drum's rim velocity (docs/physics.md, section 8).
+    out at `reel_rate` (m/s) with l-ddot = `reel_accel` + `drum_compliance` t_n (m/s^2); cable of
+    `density` (kg/m) joins its inboard node at the drum's rim velocity (docs/physics.md, section 8).
     """
     pos, vel, force, tau, shear, lower, diag, upper, rhs, polar, polar_rate, axis, body_moment, \
         root_moment, scratch = work
@@ -138,7 +140,7 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
         shear[i, 1] = (Q[i, 2] * tau[i, 0] - Q[i, 0] * tau[i, 2]) * inv_l
         shear[i, 2] = (Q[i, 0] * tau[i, 1] - Q[i, 1] * tau[i, 0]) * inv_l
     solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension, reeling,
-                   reel_accel)
+                   reel_accel, drum_compliance)
     # Newton on every node: m_k a_k = F_k - P_k + P_{k+1}, with P_i = t_i q_i + s_i.
     for k in range(n + 1):
         fx, fy, fz = force[k, 0], force[k, 1], force[k, 2]
@@ -252,13 +254,14 @@ def _views(y, n):
 
 @njit(cache=True, inline="always")
 def _state_rates(y, dy, n, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work, accel,
-                 tension, reeling, reel_accel, density):
+                 tension, reeling, reel_accel, density, drum_compliance):
     """dy/dt for the flat state: (v, a_0, R hat(Omega), dOmega/dt, w x q, dw/dt[, l-dot, l-ddot])."""
     r, v, R, omega, Q, W = _views(y, n)
     _, _, dR, d_omega, dQ, d_w = _views(dy, n)
     reel_rate = y[18 + 6 * n + 1] if reeling else 0.0
     cos_t, _ = rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
-                     work, accel, d_omega, d_w, tension, reeling, reel_rate, reel_accel, density)
+                     work, accel, d_omega, d_w, tension, reeling, reel_rate, reel_accel, density,
+                     drum_compliance)
     for a in range(3):
         dy[a] = v[a]
         dy[3 + a] = accel[0, a]
@@ -266,15 +269,20 @@ def _state_rates(y, dy, n, thrust, moment, wind, links, node_mass, scal, J, J_in
     _link_rate(Q, W, dQ)
     if reeling:
         dy[18 + 6 * n] = reel_rate
-        dy[18 + 6 * n + 1] = reel_accel
+        dy[18 + 6 * n + 1] = reel_accel + drum_compliance * tension[n - 1]
     return cos_t
 
 
 @njit(cache=True, inline="always")
 def _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reeling, reel_accel,
-         density, span_base, drag_per_length):
+         density, span_base, drag_per_length, drum):
     """Classical RK4 of the flat state, then projection; the reeling variant also carries (l, l-dot)
-    in the last two entries and sets the last link's length, drag and inboard mass at every stage."""
+    in the last two entries and sets the last link's length, drag and inboard mass at every stage.
+
+    drum = (inertia at l = 0, inertia lost per metre of l, radius, motor torque, viscous drag): when its
+    first entry is > 0, l-ddot comes from the drum, I(l) l-ddot / r = r t_n + torque - drag l-dot / r,
+    instead of `reel_accel` (docs/physics.md, section 9).
+    """
     size = y0.shape[0]
     n = (size - 18) // 6
     # A state that arrives broken is named as it is: one step later the NaN is everywhere.
@@ -293,14 +301,20 @@ def _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, r
     k = np.empty(size)
     stage_y = y0.copy()
     y1 = y0.copy()
+    known_accel = reel_accel
+    compliance = 0.0
     for stage in range(4):
         if reeling:
             length = stage_y[size - 2]
             links[n - 1, F.LINK_LENGTH] = length
             links[n - 1, F.LINK_DRAG] = drag_per_length * length
             node_mass[n - 1] = span_base + density * length
+            if drum[0] > 0.0:
+                inertia = drum[0] - drum[1] * length
+                compliance = drum[2] * drum[2] / inertia
+                known_accel = (drum[2] * drum[3] - drum[4] * stage_y[size - 1]) / inertia
         _state_rates(stage_y, k, n, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work,
-                     accel, tension, reeling, reel_accel, density)
+                     accel, tension, reeling, known_accel, density, compliance)
         weight = dt / 6.0 if stage == 0 or stage == 3 else dt / 3.0
         h = 0.5 * dt if stage < 2 else dt
         for i in range(size):
@@ -320,18 +334,19 @@ def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gea
     Returns the new flat state, a status code and the index it concerns.
     """
     return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, False, 0.0, 0.0,
-                0.0, 0.0)
+                0.0, 0.0, np.zeros(5))
 
 
 @njit(cache=True)
 def rk4_step_reeling(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reel_accel,
-                     density, span_base, drag_per_length):
+                     density, span_base, drag_per_length, drum):
     """One RK4 step with the last link paid out or reeled in: y ends with (l, l-dot) and l-ddot =
-    `reel_accel` is held over the step. Node n-1 has mass span_base + density l, the last link the drag
-    drag_per_length l (docs/physics.md, section 8). Same returns as rk4_step.
+    `reel_accel` is held over the step, or comes from the `drum` (see _rk4). Node n-1 has mass
+    span_base + density l, the last link the drag drag_per_length l (docs/physics.md, section 8). Same
+    returns as rk4_step.
     """
     return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, True, reel_accel,
-                density, span_base, drag_per_length)
+                density, span_base, drag_per_length, drum)
 
 
 @njit(cache=True, inline="always")

@@ -121,11 +121,13 @@ class TetheredMulticopter:
         return State.from_flat(y, self.links, time)
 
     def accelerations(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
-                      reel_acceleration: float = 0.0, density: float = 0.0) -> dict:
+                      reel_acceleration: float = 0.0, density: float = 0.0,
+                      drum_compliance: float = 0.0) -> dict:
         """The right-hand side at s: node accelerations (n+1, 3), dOmega/dt (body), dw/dt (n, 3), tensions.
 
         For a reeling state (see vehicle_model.reeling) the model must be the one built for its current
-        last-link length; `reel_acceleration` is l-ddot and `density` the cable's kg/m.
+        last-link length; `reel_acceleration` is l-ddot (plus `drum_compliance` t_n when a drum turns with
+        the tension) and `density` the cable's kg/m.
         """
         n = self.links
         if s.links != n:  # the compiled kernel does not bounds-check: a mismatch reads past the arrays
@@ -136,7 +138,7 @@ class TetheredMulticopter:
             float(thrust), np.zeros(3) if moment is None else np.asarray(moment, dtype=float),
             self.wind_at(s.time), self._links, self.node_mass, self._scalars, self._J, self._J_inv,
             self._gear, self._work, accel, d_omega, d_w, tension, s.reeling, s.reel_rate,
-            float(reel_acceleration), float(density))
+            float(reel_acceleration), float(density), float(drum_compliance))
         shear = self._work[4].copy()
         return {"node_accelerations": accel, "body_angular_acceleration": d_omega,
                 "link_angular_accelerations": d_w, "tensions": tension, "shear": shear,

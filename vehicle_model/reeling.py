@@ -24,6 +24,8 @@ from vehicle_model.model import TetheredMulticopter, diverged
 from vehicle_model.params import Environment, TetherParams, VehicleParams
 from vehicle_model.state import State
 
+_NO_DRUM = np.zeros(5)  # l-ddot is prescribed
+
 
 @dataclass(frozen=True)
 class ReelParams:
@@ -155,35 +157,66 @@ class ReelingTether:
         return self.model_of(s).energy(s)
 
     def power(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
-              reel_acceleration: float = 0.0) -> dict:
+              reel_acceleration: float = 0.0, drum_compliance: float = 0.0) -> dict:
         """The winch's power terms at s (W): what makes d(energy)/dt besides thrust, drag and dampers.
 
         winch: -t_n l-dot, the tension's work on the drum. inflow: energy the cable brings along,
         m-dot (|u|^2 / 2 - g z_{n-1}) with u the rim velocity paying out, node n-1's own velocity reeling
-        in. joining: m-dot |u - v_{n-1}|^2 / 2, lost as paid-out cable takes up the span's motion.
+        in. joining: m-dot |u - v_{n-1}|^2 / 2, lost as paid-out cable takes up the span's motion;
+        drum_joining: the same loss on the drum's side as reeled-in cable takes up the rim's motion.
+        l_ddot: the last link's length acceleration (reel_acceleration + drum_compliance t_n).
         """
         m = self.model_of(s)
-        acc = m.accelerations(s, thrust, moment, reel_acceleration, self.reel.linear_density)
+        acc = m.accelerations(s, thrust, moment, reel_acceleration, self.reel.linear_density,
+                              drum_compliance)
         rate = s.reel_rate
         inflow_rate = self.reel.linear_density * rate
         n = s.links
         node = m.node_positions(s)[n - 1]
         v_in = m.node_velocities(s)[n - 1]
         g = self.environment.gravity
+        u = -rate * s.link_directions[-1]  # the rim's velocity
+        slip = 0.5 * abs(inflow_rate) * float((u - v_in) @ (u - v_in))
         if rate > 0.0:
-            u = -rate * s.link_directions[-1]
             inflow = inflow_rate * (0.5 * float(u @ u) - g * node[2])
-            joining = 0.5 * inflow_rate * float((u - v_in) @ (u - v_in))
+            joining, drum_joining = slip, 0.0
         else:
             inflow = inflow_rate * (0.5 * float(v_in @ v_in) - g * node[2])
-            joining = 0.0
-        return {"winch": -float(acc["tensions"][-1]) * rate, "inflow": inflow, "joining": joining,
-                "tension": float(acc["tensions"][-1])}
+            joining, drum_joining = 0.0, slip
+        tension = float(acc["tensions"][-1])
+        return {"winch": -tension * rate, "inflow": inflow, "joining": joining, "drum_joining": drum_joining,
+                "tension": tension, "l_ddot": reel_acceleration + drum_compliance * tension,
+                "gravity_of_inflow": -inflow_rate * g * node[2]}
+
+    def tension(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
+                reel_acceleration: float = 0.0, drum: np.ndarray | None = None) -> float:
+        """Tension of the last link t_n (N) at s: what a load cell at the drum reads (fast path)."""
+        n, last = s.links, s.reel_length
+        m = self.model(n)
+        links, mass = m._links.copy(), m.node_mass.copy()
+        links[n - 1, F.LINK_LENGTH] = last
+        links[n - 1, F.LINK_DRAG] = self._drag_per_length * last
+        mass[n - 1] = self.span_mass(n, last)
+        compliance, known = 0.0, float(reel_acceleration)
+        if drum is not None and drum[0] > 0.0:
+            inertia = drum[0] - drum[1] * last
+            compliance = drum[2] ** 2 / inertia
+            known = (drum[2] * drum[3] - drum[4] * s.reel_rate) / inertia
+        accel, d_omega, d_w, tension = np.empty((n + 1, 3)), np.empty(3), np.empty((n, 3)), np.empty(n)
+        dynamics.rates(s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
+                       float(thrust), np.zeros(3) if moment is None else np.asarray(moment, dtype=float),
+                       m.wind_at(s.time), links, mass, m._scalars, m._J, m._J_inv, m._gear, m._work, accel,
+                       d_omega, d_w, tension, True, s.reel_rate, known, self.reel.linear_density, compliance)
+        return float(tension[-1])
 
     # ----------------------------------------------------------------- dynamics
     def step(self, s: State, dt: float, thrust: float = 0.0, moment: np.ndarray | None = None,
-             reel_acceleration: float = 0.0) -> State:
-        """One RK4 step with l-ddot = reel_acceleration (m/s^2) held, then a split or merge if due."""
+             reel_acceleration: float = 0.0, drum: np.ndarray | None = None) -> State:
+        """One RK4 step with l-ddot = reel_acceleration (m/s^2) held, then a split or merge if due.
+
+        With `drum` (the five numbers vehicle_model.winch.Drum.kernel_terms gives), l-ddot comes from
+        the drum turned by the tension and its motor instead (docs/physics.md, section 9).
+        """
         if not s.reeling:
             raise ValueError("ReelingTether.step needs a reeling state (see ReelingTether.start)")
         moment = np.zeros(3) if moment is None else np.asarray(moment, dtype=float)
@@ -197,7 +230,7 @@ class ReelingTether:
         y, status, index = dynamics.rk4_step_reeling(
             s.flat, float(dt), float(thrust), moment, m.wind_at(s.time + 0.5 * dt), m._links, m.node_mass,
             m._scalars, m._J, m._J_inv, m._gear, float(reel_acceleration), self.reel.linear_density,
-            self.span_base(n), self._drag_per_length)
+            self.span_base(n), self._drag_per_length, _NO_DRUM if drum is None else drum)
         time = s.time + dt
         if status != dynamics.OK:
             raise diverged(status, index, time)
@@ -265,7 +298,7 @@ def _restore_link_rates(Q: np.ndarray, lengths: np.ndarray, mass: np.ndarray, V:
     zeros = np.zeros((n, 3))
     impulse = np.zeros(n)
     dynamics.solve_tensions(Q, zeros, table, mass, momenta, zeros, np.zeros(n), np.zeros(n), np.zeros(n),
-                            np.zeros(n), impulse, True, float(rate))
+                            np.zeros(n), impulse, True, float(rate), 0.0)
     pushes = impulse[:, None] * Q
     change = np.zeros_like(V)
     change[:-1] += pushes
