@@ -161,37 +161,40 @@ def _p(winch: ReelingTether, s: State) -> np.ndarray:
     return winch.momentum(s)
 
 
-def test_split_keeps_mass_momentum_positions_and_velocities() -> None:
+@pytest.mark.parametrize("links", [3, 1], ids=["3-links", "from-the-vehicle"])
+def test_split_keeps_mass_momentum_positions_and_velocities(links: int) -> None:
+    """(With one link, node n-1 is the vehicle: it carries the span's cable and hands it on.)"""
     winch = _winch()
-    s, _ = _swinging(winch, 3, 0.59, 0.7)
+    s, _ = _swinging(winch, links, 0.59, 0.7)
     s.flat[-2] = 0.61  # just past longest x link_length
     after = winch.remesh(s)
     before_model, after_model = winch.model_of(s), winch.model_of(after)
-    assert after.links == 4 and after.reel_length == pytest.approx(0.21, abs=1e-12)
+    assert after.links == links + 1 and after.reel_length == pytest.approx(0.21, abs=1e-12)
     assert winch.deployed_length(after) == pytest.approx(winch.deployed_length(s), abs=1e-14)
     assert winch.tether_mass(after) == pytest.approx(winch.tether_mass(s), abs=1e-14)
     assert np.max(np.abs(_p(winch, after) - _p(winch, s))) < 1e-14
     P0, P1 = before_model.node_positions(s), after_model.node_positions(after)
     V0, V1 = before_model.node_velocities(s), after_model.node_velocities(after)
-    keep = [0, 1, 2, 4]  # the new node is 3
+    keep = [*range(links), links + 1]  # the new node is `links`
     assert np.max(np.abs(P1[keep] - P0)) < 1e-14 and np.max(np.abs(V1[keep] - V0)) < 1e-14
-    assert np.max(np.abs(V1[3] - V0[2])) < 1e-14  # it moves with node n-1, whose cable it takes
+    assert np.max(np.abs(V1[links] - V0[links - 1])) < 1e-14  # it moves with node n-1, whose cable it takes
     # Only gravity sees the event: node n-1's share of the span's cable now sits one link further on.
     moved = REEL.linear_density * (0.61 - REEL.drum_stub)
     drop = -winch.environment.gravity * moved * REEL.link_length * s.link_directions[-1, 2]
     assert winch.energy(after) - winch.energy(s) == pytest.approx(drop, abs=1e-12)
 
 
-def test_merge_keeps_momentum_but_for_the_slack_it_reels_in() -> None:
+@pytest.mark.parametrize("links", [4, 2], ids=["4-links", "to-the-vehicle"])
+def test_merge_keeps_momentum_but_for_the_slack_it_reels_in(links: int) -> None:
     """Node n-1 leaves: momentum is unchanged but for the cable of the kink's slack, which leaves with
     node n-1's velocity; every link is rigid again and the last one still lengthens at l-dot."""
     winch = _winch()
-    s, _ = _swinging(winch, 4, 0.11, -0.6, seed=8)
+    s, _ = _swinging(winch, links, 0.11, -0.6, seed=8)
     s.flat[-2] = 0.09  # just below shortest x link_length
     model = winch.model_of(s)
-    v_leaving = model.node_velocities(s)[3]
+    v_leaving = model.node_velocities(s)[links - 1]
     after = winch.remesh(s)
-    assert after.links == 3
+    assert after.links == links - 1
     slack = winch.deployed_length(s) - winch.deployed_length(after)
     assert 0.0 <= slack < 0.01
     lost = REEL.linear_density * slack
@@ -199,10 +202,11 @@ def test_merge_keeps_momentum_but_for_the_slack_it_reels_in() -> None:
     assert np.max(np.abs(_p(winch, after) - (_p(winch, s) - lost * v_leaving))) < 1e-12
     m = winch.model_of(after)
     P, V = m.node_positions(after), m.node_velocities(after)
-    assert np.max(np.abs(P[[0, 1, 2, 3]] - model.node_positions(s)[[0, 1, 2, 4]])) < 1e-14
+    kept = [*range(links - 1), links]
+    assert np.max(np.abs(P - model.node_positions(s)[kept])) < 1e-14
     d = np.diff(P, axis=0)
     rel = np.sum(d * np.diff(V, axis=0), axis=1) / np.linalg.norm(d, axis=1)
-    assert np.max(np.abs(rel[:-1])) < 1e-12 and rel[-1] == pytest.approx(-0.6, abs=1e-12)
+    assert np.all(np.abs(rel[:-1]) < 1e-12) and rel[-1] == pytest.approx(-0.6, abs=1e-12)
     assert np.max(np.abs(np.sum(after.link_rates * after.link_directions, axis=1))) < 1e-14
 
 
