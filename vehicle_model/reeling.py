@@ -4,7 +4,8 @@ The last link runs from node n-1 to the drum node n (the node the anchor segment
 Its length l(t) is part of the state with its rate l-dot; the winch sets l-ddot, held over a step like
 the thrust. Every other link keeps the length `ReelParams.link_length`. The last link's cable is lumped
 at its inboard end, node n-1, which moves with the span (so paid-out cable joins it at the drum rim's
-velocity, -l-dot q_n, without an axial jolt), except a fixed stub at the drum node. When l grows past
+velocity, -l-dot q_n, without an axial jolt); the drum node is the fairlead, a fixed mass that is not
+cable. When l grows past
 `longest` the span splits off a link of `link_length` at node n-1; when it shrinks below `shortest` node
 n-1 is taken out and the span reaches from node n-2. docs/physics.md, section 8, derives the equations,
 the mass flux, the energy balance and the events.
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle_model import dynamics
+from vehicle_model import dynamics, initial
 from vehicle_model import forces as F
 from vehicle_model.model import TetheredMulticopter, diverged
 from vehicle_model.params import Environment, TetherParams, VehicleParams
@@ -29,15 +30,19 @@ _NO_DRUM = np.zeros(5)  # l-ddot is prescribed
 
 @dataclass(frozen=True)
 class ReelParams:
-    """Cable on the drum: linear density, the length of the links it is cut into, the event bounds."""
+    """Cable on the drum: linear density, the length of the links it is cut into, the event bounds, and
+    the fairlead the drum node stands for (the cable's exit, held by the anchor segment: not cable)."""
 
     linear_density: float = 0.25  # kg/m
     link_length: float = 0.4  # m, every link but the last
     shortest: float = 0.25  # fraction of link_length: below it the last link merges with its neighbour
     longest: float = 1.5  # fraction of link_length: above it the last link splits off a full link
+    # kg, the drum node. It must not be light: the last joint's damper and the anchor segment act on it
+    # over the short span, at rates c / (m l^2) and sqrt(k / m) that the 1 ms step must resolve.
+    fairlead_mass: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("linear_density", "link_length", "shortest", "longest"):
+        for name in ("linear_density", "link_length", "shortest", "longest", "fairlead_mass"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
                     or value <= 0.0:
@@ -47,15 +52,6 @@ class ReelParams:
             # must lie strictly inside (shortest, longest), or one event would trigger the next.
             raise ValueError(f"ReelParams.longest - shortest must exceed 1 (got {self.longest} - "
                              f"{self.shortest}): a split or merge would immediately undo itself")
-
-    @property
-    def drum_stub(self) -> float:
-        """Length of cable lumped at the drum node (m): half the shortest span."""
-        return 0.5 * self.shortest * self.link_length
-
-    @property
-    def drum_mass(self) -> float:
-        return self.linear_density * self.drum_stub
 
 
 class ReelingTether:
@@ -93,9 +89,8 @@ class ReelingTether:
         return links, last
 
     def span_base(self, links: int) -> float:
-        """Mass of node n-1 minus density x l: its own link's cable (or the vehicle) less the drum stub."""
-        own = self.vehicle.mass if links == 1 else self.reel.linear_density * self.reel.link_length
-        return own - self.reel.drum_mass
+        """Mass of node n-1 minus density x l: its own link's cable, or the vehicle."""
+        return self.vehicle.mass if links == 1 else self.reel.linear_density * self.reel.link_length
 
     def span_mass(self, links: int, last: float) -> float:
         """Mass of node n-1 (kg), evaluated exactly as the compiled step does."""
@@ -107,7 +102,7 @@ class ReelingTether:
         lengths = np.full(links, r.link_length)
         lengths[-1] = last
         masses = np.full(links, r.linear_density * r.link_length)
-        masses[-1] = r.drum_mass
+        masses[-1] = r.fairlead_mass
         vehicle = self.vehicle
         if links == 1:
             vehicle = dataclasses.replace(vehicle, mass=self.span_mass(1, last))
@@ -139,13 +134,23 @@ class ReelingTether:
         return State(s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
                      s.time, reel=(float(last), float(rate)))
 
+    def landed(self, deployed: float, position_ne: tuple[float, float] = (0.0, 0.0)) -> State:
+        """The vehicle on its gear with `deployed` m of cable laid on the ground in an arc to the drum."""
+        links, last = self.layout(deployed)
+        return self.start(initial.landed(self.exact_model(links, last), np.asarray(position_ne, float)), last)
+
+    def hanging(self, deployed: float, position: np.ndarray) -> State:
+        """The vehicle level at `position` with `deployed` m hanging straight down, at rest."""
+        links, last = self.layout(deployed)
+        return self.start(initial.hanging(self.exact_model(links, last), np.asarray(position, float)), last)
+
     def deployed_length(self, s: State) -> float:
         """Cable between the vehicle and the drum (m)."""
         return (s.links - 1) * self.reel.link_length + s.reel_length
 
     def tether_mass(self, s: State) -> float:
         """Mass of the deployed cable (kg): linear density x deployed length, lumped on the nodes."""
-        return float(np.sum(self.model_of(s).node_mass)) - self.vehicle.mass
+        return float(np.sum(self.model_of(s).node_mass)) - self.vehicle.mass - self.reel.fairlead_mass
 
     def momentum(self, s: State) -> np.ndarray:
         """Linear momentum of vehicle and tether (kg m/s, NED)."""
@@ -244,7 +249,7 @@ class ReelingTether:
         if s.reel_length < r.shortest * L:
             if s.links > 1:
                 return self.merge(s)
-            if s.reel_length <= r.drum_stub:
+            if s.reel_length <= 0.5 * r.shortest * L:
                 raise ValueError(f"the tether is reeled in to the drum at t = {s.time:.4f} s "
                                  f"({s.reel_length:.3f} m out): the winch must stop before")
         return s

@@ -66,8 +66,8 @@ def _chain(winch: ReelingTether, links: int, l0: float, rate: float, accel: floa
     lengths = np.full(links, L)
     lengths[-1] = l0
     node_mass = np.full(links, density * L)
-    node_mass[-1] = density * 0.5 * REEL.shortest * L
-    span_base = density * L - node_mass[-1]
+    node_mass[-1] = REEL.fairlead_mass
+    span_base = density * L
     stiffness = np.array([K0] + [K] * (links - 1))
     damping = np.array([C0] + [C] * (links - 1))
     return Chain(VehicleParams().mass, VehicleParams().inertia, node_mass, lengths, stiffness, damping,
@@ -179,7 +179,7 @@ def test_split_keeps_mass_momentum_positions_and_velocities(links: int) -> None:
     assert np.max(np.abs(P1[keep] - P0)) < 1e-14 and np.max(np.abs(V1[keep] - V0)) < 1e-14
     assert np.max(np.abs(V1[links] - V0[links - 1])) < 1e-14  # it moves with node n-1, whose cable it takes
     # Only gravity sees the event: node n-1's share of the span's cable now sits one link further on.
-    moved = REEL.linear_density * (0.61 - REEL.drum_stub)
+    moved = REEL.linear_density * 0.61
     drop = -winch.environment.gravity * moved * REEL.link_length * s.link_directions[-1, 2]
     assert winch.energy(after) - winch.energy(s) == pytest.approx(drop, abs=1e-12)
 
@@ -305,3 +305,38 @@ def test_layout_covers_the_deployed_length() -> None:
         links, last = winch.layout(deployed)
         assert REEL.shortest * REEL.link_length <= last <= REEL.longest * REEL.link_length
         assert (links - 1) * REEL.link_length + last == pytest.approx(deployed, abs=1e-12)
+
+
+def test_landed_start_then_take_off_paying_out_in_constant_tension() -> None:
+    """From the ground with 3.3 m laid out to a winch 3 m away, a climb to 6 m in constant tension (the
+    issue's take-off): the cable is laid relaxed, the winch takes in the slack, then pays out as the
+    vehicle climbs, through splits, and ends taut at the set tension."""
+    from vm_control import HoverPD
+
+    from vehicle_model import winch as W
+
+    reel = ReelParams(linear_density=0.03, link_length=0.5)
+    params = TetherParams(links=1, stiffness=0.2, damping=0.1, root_stiffness=0.2, root_damping=0.0,
+                          anchor=np.array([3.0, 0.0, 0.0]))
+    winch = ReelingTether(VehicleParams(), params, Environment(), reel)
+    s = winch.landed(3.3)
+    links0 = s.links
+    assert winch.deployed_length(s) == pytest.approx(3.3, abs=1e-12)
+    assert winch.model_of(s).anchor_force(s) == pytest.approx(np.zeros(3), abs=1e-6)
+    control = HoverPD(VehicleParams().mass + 0.1, VehicleParams().inertia, 9.796, np.zeros(3))
+    drum, command = W.DrumParams(), W.WinchCommand(mode="tension", tension=2.0)
+    tensions = []
+    for _ in range(10000):
+        control.target = np.array([0.0, 0.0, -min(0.1 + 1.0 * s.time, 6.0)])
+        thrust, moment = control(s.position, s.velocity, s.attitude, s.body_rates)
+        s, _, tension = W.step(winch, drum, command, s, 1e-3, max(thrust, 0.0), moment)
+        tensions.append(tension)
+    distance = float(np.linalg.norm(s.position - params.anchor))
+    late = np.array(tensions[-3000:])
+    print(f"take-off in constant tension: {winch.deployed_length(s):.2f} m out at {-s.position[2]:.2f} m, "
+          f"{distance:.2f} m from the winch; tension over the last 3 s {late.mean():.2f} N "
+          f"({late.min():.2f} to {late.max():.2f}); {links0} -> {s.links} links")
+    assert s.position[2] == pytest.approx(-6.0, abs=0.3)
+    assert s.links > links0 + 4  # paid out through splits
+    assert late.mean() == pytest.approx(2.0, abs=0.3) and late.min() > 0.3
+    assert distance - 0.01 < winch.deployed_length(s) < distance + 0.3  # taut: a catenary's sag only

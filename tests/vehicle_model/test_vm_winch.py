@@ -72,8 +72,6 @@ def test_drum_and_tether_energy_balance() -> None:
     of the tether's and the drum's (with its wound cable) energy plus the drum's drag loss, the cable's
     joining losses, the gravity of the cable lumped at node n-1 and the thrust's work."""
     env = Environment(air_density=0.0, ground_contact=False)
-    # A heavier cable than the field tether's, so that the drum node's stub (density x 6 cm) on the
-    # 1000 N/m anchor segment is resolved by a 1 ms step to far below the figures tested.
     params = TetherParams(links=1, stiffness=0.2, damping=0.0, root_stiffness=0.2, root_damping=0.0,
                           anchor=np.zeros(3), anchor_damping=0.0)
     tether = ReelingTether(VehicleParams(), params, env, HEAVY)
@@ -158,7 +156,7 @@ def test_the_end_of_the_cable_locks_the_drum() -> None:
     _, rows = _fly(tether, _hanging(tether, 5.0), W.WinchCommand(mode="tension", tension=3.0), 6.0,
                    lambda t: [0.0, 0.0, -5.0 - min(t, 2.0)], drum)
     assert _column(rows, 2).max() < 6.1  # the brake stops 1 m/s of payout within centimetres
-    assert rows[-1][6] == "lock" and abs(rows[-1][3]) < 1e-3
+    assert rows[-1][6] == "lock" and abs(rows[-1][3]) < 0.02  # held, up to the pull's vibration
 
 
 @pytest.mark.parametrize(("command", "words"), [
