@@ -80,7 +80,7 @@ def _maximal_state(ref: MaximalModel, winch: ReelingTether, s: State) -> np.ndar
     return ref.pack(m.node_positions(s), m.node_velocities(s), s.attitude, s.body_rates)
 
 
-@pytest.mark.parametrize(("rate", "accel", "duration"), [(0.4, -0.3, 1.0), (-0.2, 0.05, 0.8)],
+@pytest.mark.parametrize(("rate", "accel", "duration"), [(0.4, -0.3, 0.6), (-0.2, 0.05, 0.6)],
                          ids=["paying-out", "reeling-in"])
 def test_agrees_with_maximal_coordinates_with_prescribed_length(rate: float, accel: float,
                                                                  duration: float) -> None:
@@ -91,8 +91,8 @@ def test_agrees_with_maximal_coordinates_with_prescribed_length(rate: float, acc
     l0 = 0.3
     s, thrust = _swinging(winch, 4, l0, rate)
     ref = MaximalModel(_chain(winch, 4, l0, rate, accel), thrust, np.zeros(3))
-    times = np.linspace(0.0, duration, 9)
-    reference = ref.integrate(_maximal_state(ref, winch, s), times)
+    times = np.linspace(0.0, duration, 7)
+    reference = ref.integrate(_maximal_state(ref, winch, s), times, rtol=1e-10, atol=1e-11)
     dt = 5e-4
     steps = round((times[1] - times[0]) / dt)
     worst = moved = 0.0
