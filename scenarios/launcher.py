@@ -106,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--signing-key-file",
         help="MAVLink 2 signing key for the autopilot (64 hex digits); see docs/autopilot.md",
     )
+    ap.add_argument(
+        "--log-dir", default="logs", help="the autopilot's ULog directory (DIR/YYYY-MM-DD/HH_MM_SS.ulg)"
+    )
     return ap
 
 
@@ -139,6 +142,8 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         str(args.api_port),
         "--api-remote",
         f"127.0.0.1:{args.mavsdk_port}",
+        "--log-dir",
+        args.log_dir,
         "--log-level",
         "WARNING",
     ]
