@@ -278,7 +278,9 @@ class LinkConfig:
         "s of simulation time without actuator messages before the motors stop (as ESCs do)", default=0.2
     )
     lockstep_timeout_s: float = _doc(
-        "s of wall time a lockstep autopilot may stay silent before it is treated as a fault", default=2.0
+        "s of wall time the server waits for a lockstep answer before it steps on without it "
+        "(counted as unanswered_frames; Gazebo's poll timeout is 1 s)",
+        default=1.0,
     )
     system_id: int = _doc("MAVLink system id of the simulator", default=1)
     component_id: int = _doc("MAVLink component id of the simulator", default=51)

@@ -121,7 +121,9 @@ class SimulationServer:
         self.actuator_messages = 0
         self.last_frame_us = 0
         self.last_frame_wall = 0.0
-        self.stalled = False
+        self.stalled = False  # the last frame was stepped without the autopilot's answer
+        self.unanswered_frames = 0  # lockstep frames stepped on after the timeout, without an answer
+        self.unanswered_episodes = 0
         self.autopilot_heartbeats = 0
         self._warned_no_lockstep_flag = False
         self._compute_s = 1e-4  # running mean of the frame's compute time (s)
@@ -298,12 +300,11 @@ class SimulationServer:
                 return True
             if need_answer:
                 silent = now - self.last_frame_wall
-                if silent > self.config.link.lockstep_timeout_s and not self.stalled:
-                    self._stall(silent)
-                timeout = _IDLE_POLL_S
-                if self.stalled and now - self._last_idle_publish >= _IDLE_STATUS_PERIOD_S:
-                    self._last_idle_publish = now
-                    self._publish_truth(self._snapshot())
+                step_on_at = self.config.link.lockstep_timeout_s
+                if silent >= step_on_at:
+                    self._step_on_unanswered(silent)
+                    return True
+                timeout = min(_IDLE_POLL_S, step_on_at - silent)
             else:
                 timeout = deadline - now
             self._handle(self.link.poll(timeout))
@@ -315,15 +316,20 @@ class SimulationServer:
                     return False
         return False
 
-    def _stall(self, silent: float) -> None:
-        self.stalled = True
-        self.commands = np.zeros(self.motor_count)
-        self.detail = (
-            f"lockstep: no answer from the autopilot for {silent:.1f} s; motors stopped, "
-            "waiting for it to answer or reconnect"
-        )
-        log.error("%s (simulation time %.3f s)", self.detail, self.time_us * 1e-6)
-        self._event("autopilot silent in lockstep: motors stopped")
+    def _step_on_unanswered(self, silent: float) -> None:
+        """No answer within the timeout: step on with the last commands, as Gazebo's mavlink_interface
+        does after its 1 s poll timeout (PX4 answers only when its outputs update, so an answer can
+        go missing). Each such frame is counted; the ESC timeout still stops motors nobody commands."""
+        self.unanswered_frames += 1
+        if not self.stalled:
+            self.stalled = True
+            self.unanswered_episodes += 1
+            self.detail = (
+                f"lockstep: no answer from the autopilot for {silent:.1f} s; stepping on without it "
+                f"(one frame per {self.config.link.lockstep_timeout_s:g} s until it answers)"
+            )
+            log.warning("%s (simulation time %.3f s)", self.detail, self.time_us * 1e-6)
+            self._event("autopilot silent in lockstep: stepping on without its answer")
 
     def _enter(self, phase: str, detail: str) -> None:
         if phase != self.phase:
@@ -405,7 +411,8 @@ class SimulationServer:
             if self.stalled and self.gate.answered:
                 self.stalled = False
                 self.detail = "lockstep: the autopilot answers again"
-                log.warning("%s", self.detail)
+                log.warning("%s (%d frames stepped without an answer so far)", self.detail,
+                            self.unanswered_frames)
                 self._event("autopilot answers again")
         if mode == "on" and not event.lockstep and not self._warned_no_lockstep_flag:
             self._warned_no_lockstep_flag = True
@@ -603,6 +610,7 @@ class SimulationServer:
                 if self.phase in (FREEWHEEL, REALTIME)
                 else 0.0,
                 "stale_answers": self.gate.stale_answers,
+                "unanswered_frames": self.unanswered_frames,
             }
         )
         link = self.link
@@ -641,8 +649,6 @@ class SimulationServer:
             DIVERGED: "diverged",
         }[self.phase]
         if self.phase == WAITING and self.time_us > 0:
-            status = "paused"
-        if self.stalled:
             status = "paused"
         mode = {WAITING: "none", DIVERGED: "none"}.get(self.phase, self.phase)
         return truth.RunStatus(
@@ -833,6 +839,8 @@ class SimulationServer:
             "pacing": self.pacer.stats.as_dict(),
             "actuator_messages": self.actuator_messages,
             "stale_answers": self.gate.stale_answers,
+            "unanswered_frames": self.unanswered_frames,
+            "unanswered_episodes": self.unanswered_episodes,
             "link_issues": self.link.issues if self.link else {},
             "connections": self.link.connections if self.link else 0,
             "diverged": self.diverged_message or None,

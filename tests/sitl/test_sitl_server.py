@@ -74,8 +74,9 @@ def test_at_rest_sensors_read_gravity_home_altitude_and_home(tmp_path):
 
 
 def test_lockstep_one_frame_per_answer_and_a_hop(tmp_path):
-    quick_timeout = "[link]\nlockstep_timeout_s = 0.3\n"  # our 0.5 s silences become a lockstep fault
-    server = ServerProcess(tmp_path, "--lockstep", "--speed", "0", "--noise-free", config_text=quick_timeout)
+    # The default step-on timeout (1 s) is longer than this test's 0.5 s silences, so every frame
+    # here waits for its answer (tests/sitl/test_sitl_lockstep_skips.py covers the timeout).
+    server = ServerProcess(tmp_path, "--lockstep", "--speed", "0", "--noise-free")
     try:
         ap = FakeAutopilot(server.port)
         frames = lockstep_answers(ap, 20, [0.0] * 4)
@@ -114,7 +115,6 @@ def test_lockstep_one_frame_per_answer_and_a_hop(tmp_path):
         ap.close()
     finally:
         assert server.stop() == 0, server.log
-    assert "no answer from the autopilot" in server.log and "the autopilot answers again" in server.log
 
 
 def _drive(port: int, frames: int) -> list[bytes]:
