@@ -36,9 +36,12 @@ def imu_from_message(m: mavlink.MAVLink_hil_sensor_message) -> ImuSample:
     )
 
 
-def gps_from_message(m: mavlink.MAVLink_hil_gps_message) -> GpsSample:
+def gps_from_message(m: mavlink.MAVLink_hil_gps_message, clock_usec: int) -> GpsSample:
+    """`clock_usec` stamps the fix on the autopilot's clock (the last HIL_SENSOR's time), as PX4's
+    `SimulatorMavlink::handle_message_hil_gps` does; HIL_GPS.time_usec is UTC, kept as time_utc_usec."""
     return GpsSample(
-        time_usec=int(m.time_usec),
+        time_usec=clock_usec,
+        time_utc_usec=int(m.time_usec),
         latitude_deg=m.lat * 1e-7,
         longitude_deg=m.lon * 1e-7,
         altitude_m=m.alt * 1e-3,
@@ -76,6 +79,7 @@ class HilLink:
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
         self.sensor_count = 0
+        self.clock_usec = 0  # time_usec of the last HIL_SENSOR: the autopilot's clock
 
     @property
     def connected(self) -> bool:
@@ -129,9 +133,10 @@ class HilLink:
                 if getattr(m, "id", 0) == 0:
                     samples.append(imu_from_message(m))
                     self.sensor_count += 1
+                    self.clock_usec = int(m.time_usec)
             elif kind == "HIL_GPS":
                 if getattr(m, "id", 0) == 0:
-                    samples.append(gps_from_message(m))
+                    samples.append(gps_from_message(m, self.clock_usec))
             elif kind == "HIL_STATE_QUATERNION":
                 samples.append(truth_from_message(m))
         return samples

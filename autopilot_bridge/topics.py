@@ -31,7 +31,7 @@ class ImuSample:
 class GpsSample:
     """One HIL_GPS fix, in SI units (the wire format's degE7, mm and cm/s are converted by the HAL)."""
 
-    time_usec: int = 0
+    time_usec: int = 0  # the autopilot's clock when the fix arrived
     latitude_deg: float = math.nan
     longitude_deg: float = math.nan
     altitude_m: float = math.nan  # MSL
@@ -42,6 +42,7 @@ class GpsSample:
     satellites: int = 0
     course_deg: float = math.nan  # NaN when unknown (wire 65535)
     ground_speed: float = math.nan  # m/s
+    time_utc_usec: int = 0  # UTC from the receiver (HIL_GPS.time_usec), 0 unknown
 
 
 @dataclass

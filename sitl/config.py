@@ -225,6 +225,11 @@ class GpsConfig:
     delay_s: float = _doc("s, age of the solution when it is sent", default=0.0)
     outage_start_s: float = _doc("s of simulation time when a scheduled outage starts", default=0.0)
     outage_duration_s: float = _doc("s; 0: no scheduled outage", default=0.0)
+    utc_start: str = _doc(
+        "UTC at simulation time 0, ISO 8601 (e.g. '2026-06-01T12:00:00Z'): HIL_GPS.time_usec is this "
+        "plus the simulation time; '' = the wall clock at start (give it for bit-identical runs)",
+        default="",
+    )
 
 
 @dataclass(frozen=True)
@@ -608,6 +613,13 @@ def validate(config: SimConfig, source: str = "config") -> None:
     positive(g, "sensors.gps", "wander_time_s")
     need(0 <= g.satellites <= 255, "sensors.gps.satellites", f"expected 0..255, got {g.satellites!r}")
     need(g.delay_s <= 2.0, "sensors.gps.delay_s", f"expected at most 2 s, got {g.delay_s!r}")
+    if g.utc_start:
+        from sitl.utc import parse_utc
+
+        try:
+            parse_utc(g.utc_start)
+        except ValueError as exc:
+            need(False, "sensors.gps.utc_start", str(exc))
 
     r = config.rates
     need(

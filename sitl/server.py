@@ -14,6 +14,7 @@ stopped for good, status still served).
 
 from __future__ import annotations
 
+import datetime
 import gc
 import json
 import logging
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl import config as config_module
-from sitl import faults, sensors, truth, world
+from sitl import faults, sensors, truth, utc, world
 from sitl.config import SimConfig
 from sitl.geodesy import Geodetic, LocalFrame
 from sitl.hil_link import HilLink, PollResult
@@ -112,6 +113,10 @@ class SimulationServer:
             config.sensors.gps, generators["gps"], self.local, rates.gps_hz, rates.sensor_hz, noise_free
         )
         self.encoder = HilEncoder(config.link.system_id, config.link.component_id)
+        # HIL_GPS.time_usec is UTC (PX4 copies it into its UTC time): the start epoch + simulation time.
+        start = config.sensors.gps.utc_start
+        self.utc_start = utc.parse_utc(start) if start else datetime.datetime.now(datetime.timezone.utc)
+        self.utc_start_usec = utc.epoch_usec(self.utc_start)
 
         self.commands = np.zeros(self.motor_count)
         self._stopped_motors = np.zeros(self.motor_count)
@@ -521,7 +526,7 @@ class SimulationServer:
             fix = gps.sample(t_us * 1e-6, state.position, state.velocity)
             parts.append(
                 enc.hil_gps(
-                    t_us,
+                    self.utc_start_usec + t_us,
                     fix.fix_type,
                     fix.latitude_deg,
                     fix.longitude_deg,
@@ -817,6 +822,7 @@ class SimulationServer:
                 else self.model.tether.anchor.tolist(),
                 "motor_health": self.rotors.health.tolist(),
                 "motor_count": self.motor_count,
+                "utc_start": self.utc_start.isoformat(),
             },
         }
         self._running_json = json.dumps(data)

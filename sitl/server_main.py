@@ -49,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="pace at this multiple of real time; 0 = as fast as the lockstep autopilot answers (default 1)",
     )
     parser.add_argument("--seed", type=int, help="seed of every random source (default 0)")
+    parser.add_argument(
+        "--utc-start",
+        metavar="ISO8601",
+        help="UTC at simulation time 0, e.g. 2026-06-01T12:00:00Z (HIL_GPS time; default: the wall clock)",
+    )
     parser.add_argument("--noise-free", action="store_true", help="exact sensors: no noise, bias or drift")
     parser.add_argument("--vehicle", help="vehicle name in the Zenoh keys (default drone1)")
     parser.add_argument(
@@ -112,6 +117,8 @@ def apply_arguments(config: SimConfig, args: argparse.Namespace) -> SimConfig:
         log_cfg = dataclasses.replace(log_cfg, run_dir=args.run_dir)
     if args.noise_free:
         sensors = dataclasses.replace(sensors, noise_free=True)
+    if args.utc_start is not None:
+        sensors = dataclasses.replace(sensors, gps=dataclasses.replace(sensors.gps, utc_start=args.utc_start))
     rates = config.rates
     if args.realtime_priority is not None:
         rates = dataclasses.replace(rates, realtime_priority=args.realtime_priority)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import signal
@@ -20,6 +21,7 @@ pytestmark = pytest.mark.integration
 
 G = 9.796
 HOME = (47.397742, 8.545594, 488.0)
+UTC_START = "2026-06-01T12:00:00Z"
 REST_HEIGHT = 0.119  # m: the centre of mass above the ground, gear springs loaded
 
 
@@ -39,6 +41,7 @@ def lockstep_answers(ap: FakeAutopilot, frames: int, controls, armed: bool = Tru
 
 
 def test_at_rest_sensors_read_gravity_home_altitude_and_home(tmp_path):
+    started = time.time()
     server = ServerProcess(tmp_path, "--lockstep", "--speed", "0", "--seed", "3")
     try:
         ap = FakeAutopilot(server.port)
@@ -68,6 +71,29 @@ def test_at_rest_sensors_read_gravity_home_altitude_and_home(tmp_path):
             -999, abs=2
         )
         assert ap.received.get("HEARTBEAT"), "the simulator sends a heartbeat"
+        ap.close()
+    finally:
+        assert server.stop() == 0, server.log
+    # HIL_GPS.time_usec is UTC (PX4 copies it into its UTC time): near the wall clock at start, and
+    # advancing with the simulation time; HIL_SENSOR keeps the simulation clock.
+    assert started - 1.0 < gps[0].time_usec * 1e-6 < time.time() + 1.0
+    steps = {b.time_usec - a.time_usec for a, b in itertools.pairwise(gps)}
+    assert steps <= {96_000, 100_000, 104_000}, steps  # 10 Hz of simulation time, on the 4 ms frames
+    assert frames[0].time_usec < 10_000_000  # simulation time, not UTC
+
+
+def test_hil_gps_time_is_utc_from_the_given_epoch_plus_simulation_time(tmp_path):
+    epoch = 1_780_315_200_000_000  # 2026-06-01T12:00:00Z in microseconds since 1970
+    server = ServerProcess(tmp_path, "--lockstep", "--speed", "0", "--utc-start", "2026-06-01T12:00:00Z")
+    try:
+        ap = FakeAutopilot(server.port)
+        frames = lockstep_answers(ap, 100, [0.0] * 4)
+        sensor_times = {m.time_usec for m in frames}
+        gps = ap.received["HIL_GPS"]
+        assert len(gps) >= 5
+        for fix in gps:
+            assert fix.time_usec - epoch in sensor_times | {0}, fix.time_usec - epoch
+        assert [g.time_usec for g in gps] == sorted(g.time_usec for g in gps)
         ap.close()
     finally:
         assert server.stop() == 0, server.log
@@ -136,7 +162,9 @@ def _drive(port: int, frames: int) -> list[bytes]:
 
 def test_same_seed_same_inputs_bit_identical_streams(tmp_path):
     servers = [
-        ServerProcess(tmp_path, "--lockstep", "--speed", "0", "--seed", seed) for seed in ("11", "11", "12")
+        # The UTC epoch is given: HIL_GPS carries UTC, which would otherwise be the wall clock at start.
+        ServerProcess(tmp_path, "--lockstep", "--speed", "0", "--seed", seed, "--utc-start", UTC_START)
+        for seed in ("11", "11", "12")
     ]
     try:
         a, b, c = (_drive(s.port, 400) for s in servers)
