@@ -99,6 +99,9 @@ class RotorConfig:
     max_thrust: float = _doc("N per motor at command 1", default=12.0)
     torque_coefficient: float = _doc("m, drag torque (N m) per newton of thrust", default=0.016)
     time_constant: float = _doc("s, first-order lag of rotor speed behind the command", default=0.03)
+    max_speed_rad_s: float = _doc(
+        "rad/s, rotor speed at command 1 (only reported: ArduPilot JSON motor rpm)", default=1100.0
+    )
 
 
 @dataclass(frozen=True)
@@ -530,7 +533,7 @@ def validate(config: SimConfig, source: str = "config") -> None:
     )
     need(v.frame in FRAMES, "vehicle.frame", f"expected one of {list(FRAMES)}, got {v.frame!r}")
     non_negative(v, "vehicle", "drag_area", "gear_stiffness", "gear_damping", "gear_friction")
-    positive(config.rotors, "rotors", "max_thrust", "torque_coefficient", "time_constant")
+    positive(config.rotors, "rotors", "max_thrust", "torque_coefficient", "time_constant", "max_speed_rad_s")
 
     t = config.tether
     need(t.links >= 0, "tether.links", f"expected an integer >= 0, got {t.links!r}")

@@ -191,6 +191,9 @@ class SimulationServer:
                 zenoh_link.truth_key(name, "state"),
             )
         self._warm_up()
+        self._open_link()
+
+    def _open_link(self) -> None:
         link_cfg = self.config.link
         self.link = HilLink(link_cfg.host, link_cfg.port, self.motor_count, link_cfg.system_id)
         log.info(
@@ -481,17 +484,19 @@ class SimulationServer:
             self._handle(self.link.poll(remaining))
         self._send_frame(data)
 
-    def _compute_frame(self) -> bytes | None:
-        """Step the physics one sensor frame and encode what is due; None if the state diverged."""
-        if self.last_actuator_us is None or self.time_us - self.last_actuator_us > self.actuator_timeout_us:
-            u = self._stopped_motors  # no autopilot, or ESCs timed out
-        else:
-            u = self.commands
+    def _advance(self, u: np.ndarray, frame_us: int, steps: int) -> np.ndarray | None:
+        """Step the world one frame of `frame_us` in `steps` RK4 steps, the motor commands `u` held.
+
+        The one piece of stepping every protocol shares (PX4's HIL and ArduPilot's JSON). Returns the
+        frame's specific force in the body (m/s^2, FRD): the mean acceleration minus gravity, what an
+        integrating (delta-velocity) IMU measures; None if the state diverged.
+        """
         state = self.state
         velocity_before = state.velocity.copy()
-        rotors, model, dt = self.rotors, self.model, self.dt
+        rotors, model = self.rotors, self.model
+        dt = self.dt if (frame_us, steps) == (self.frame_us, self.steps) else frame_us * 1e-6 / steps
         try:
-            for _ in range(self.steps):
+            for _ in range(steps):
                 rotors.step(u, dt)
                 thrust, moment = rotors.wrench()
                 state = model.step(state, dt, thrust, moment)
@@ -499,15 +504,24 @@ class SimulationServer:
             self._diverge(exc)
             return None
         self.state = state
-        self.time_us += self.frame_us
+        self.time_us += frame_us
         self._thrust, self._moment, self._applied = thrust, moment, u
-        t_us = self.time_us
-
-        # Accelerometer: the frame's mean acceleration, as an integrating (delta-velocity) IMU sees it.
-        attitude = state.attitude
-        acceleration = (state.velocity - velocity_before) / self.frame_s
+        acceleration = (state.velocity - velocity_before) / (frame_us * 1e-6)
         acceleration[2] -= self.gravity
-        specific_force = attitude.T @ acceleration
+        return state.attitude.T @ acceleration
+
+    def _compute_frame(self) -> bytes | None:
+        """Step the physics one sensor frame and encode what is due; None if the state diverged."""
+        if self.last_actuator_us is None or self.time_us - self.last_actuator_us > self.actuator_timeout_us:
+            u = self._stopped_motors  # no autopilot, or ESCs timed out
+        else:
+            u = self.commands
+        specific_force = self._advance(u, self.frame_us, self.steps)
+        if specific_force is None:
+            return None
+        state, rotors, model = self.state, self.rotors, self.model
+        t_us = self.time_us
+        attitude = state.attitude
         speeds = rotors.speeds
         imu = self.imu.sample(specific_force, state.body_rates, float(speeds @ speeds) / len(speeds))
         mag = self.mag.sample(attitude)
@@ -569,8 +583,13 @@ class SimulationServer:
         self.gate.frame_sent()
         self.last_frame_us = t_us
         self.last_frame_wall = now
+        self._after_frame(now, self.frame_us)
+
+    def _after_frame(self, now: float, frame_us: int) -> None:
+        """Bookkeeping every protocol shares once a frame is out: run figures and truth when due."""
+        t_us = self.time_us
         if self._first_frame_wall is None:
-            self._first_frame_wall, self._first_frame_us = now, t_us - self.frame_us
+            self._first_frame_wall, self._first_frame_us = now, t_us - frame_us
             self._first_frame_cpu = time.process_time()
             self._rtf_mark = (now, t_us)
         if t_us >= self.next_truth_us:

@@ -13,6 +13,8 @@ from sitl.config import ConfigError, SimConfig
 
 log = logging.getLogger("sitl.server_main")
 
+PROTOCOLS = ("hil", "ardupilot-json")
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -26,8 +28,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--print-config", action="store_true", help="print the configuration as TOML and exit"
     )
+    parser.add_argument(
+        "--protocol",
+        choices=PROTOCOLS,
+        default="hil",
+        help="'hil': PX4's simulator protocol on TCP (default); "
+        "'ardupilot-json': ArduPilot's JSON SITL backend on UDP",
+    )
     parser.add_argument("--host", help="address to listen on for the autopilot (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, help="TCP port for the autopilot (default 4560)")
+    parser.add_argument(
+        "--port", type=int, help="port for the autopilot (default TCP 4560; UDP 9002 with ardupilot-json)"
+    )
     lock = parser.add_mutually_exclusive_group()
     lock.add_argument(
         "--lockstep",
@@ -99,6 +110,10 @@ def apply_arguments(config: SimConfig, args: argparse.Namespace) -> SimConfig:
         link = dataclasses.replace(link, host=args.host)
     if args.port is not None:
         link = dataclasses.replace(link, port=args.port)
+    elif getattr(args, "protocol", "hil") == "ardupilot-json" and link.port == 4560:
+        from sitl.ardupilot_json import DEFAULT_PORT
+
+        link = dataclasses.replace(link, port=DEFAULT_PORT)
     if args.lockstep is not None:
         link = dataclasses.replace(link, lockstep=args.lockstep)
     if args.speed is not None:
@@ -160,8 +175,13 @@ def main(argv: list[str]) -> int:
     from sitl.server import SimulationServer  # after parsing: --help and --print-config stay fast
     from vehicle_model import SimulationDiverged
 
+    server_class = SimulationServer
+    if args.protocol == "ardupilot-json":
+        from sitl.ardupilot_server import ArduPilotJsonServer
+
+        server_class = ArduPilotJsonServer
     try:
-        server = SimulationServer(config, divergence_log=args.divergence_log, summary_path=args.summary)
+        server = server_class(config, divergence_log=args.divergence_log, summary_path=args.summary)
     except SimulationDiverged as exc:  # the world cannot even come to rest: say so, start nothing
         print(
             f"tethersim sim: the initial state diverges while settling ({exc}); check the configuration",
