@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from autopilot_bridge import declination as magnetic_model
 from autopilot_bridge import geo, rotation
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.rotation import cross, norm
@@ -118,6 +119,10 @@ class AttitudeFilter:
     def renormalise(self) -> None:
         self.R = rotation.orthonormalize(self.R)
 
+    def rotate_heading(self, delta: float) -> None:
+        """Turn the estimate about NED down by delta (rad): a yaw reset when the declination changes."""
+        self.R = rotation.from_euler(0.0, 0.0, delta) @ self.R
+
 
 class PositionFilter:
     """Three independent [p, v, accel bias] Kalman filters, one per NED axis, run side by side."""
@@ -182,6 +187,7 @@ class Estimator:
         self.motion_accel = np.zeros(3)  # m/s^2 NED, low-passed derivative of the GPS velocity
         self._gps_velocity: tuple[int, np.ndarray] | None = None
         self.renormalise_counter = 0
+        self.model_declination: float | None = None  # rad, from the World Magnetic Model at the origin
 
     def reset(self) -> None:
         """Forget everything: the simulator restarted or time ran backwards."""
@@ -199,7 +205,11 @@ class Estimator:
         e.time_usec = imu.time_usec
         e.specific_force = imu.accel.copy()
         g = p["VEH_GRAVITY"]
-        declination = math.radians(p["EKF2_MAG_DECL"])
+        declination = (
+            self.model_declination
+            if self.model_declination is not None and p.get_int("EKF2_DECL_TYPE") == 1
+            else math.radians(p["EKF2_MAG_DECL"])
+        )
         if p.get_int("EST_USE_TRUTH") == 1 and self.last_truth is not None:
             self._apply_truth(self.last_truth)
         else:
@@ -267,6 +277,7 @@ class Estimator:
                 gps.altitude_m,
             )
             e.origin_valid = True
+            self._declination_from_model(gps)
         self.last_gps_usec = gps.time_usec
         if p.get_int("EST_USE_TRUTH") == 1:
             return
@@ -292,6 +303,22 @@ class Estimator:
         if velocity is not None:
             pos.correct(1, velocity, np.full(3, p["EKF2_GPS_V_NOISE"] ** 2))
         self._publish_position()
+
+    def _declination_from_model(self, gps: GpsSample) -> None:
+        """At the origin, take the declination from the World Magnetic Model (EKF2_DECL_TYPE 1) and turn
+        the heading estimate by the change, as PX4's EKF2 resets yaw when it learns the declination."""
+        p = self.params
+        if p.get_int("EKF2_DECL_TYPE") != 1:
+            return
+        value = magnetic_model.declination_deg(
+            gps.latitude_deg, gps.longitude_deg, gps.altitude_m, gps.time_utc_usec
+        )
+        if value is None:
+            return
+        old = math.radians(p["EKF2_MAG_DECL"]) if self.model_declination is None else self.model_declination
+        self.model_declination = math.radians(value)
+        if self.attitude.initialised:
+            self.attitude.rotate_heading(rotation.wrap_pi(self.model_declination - old))
 
     def _track_motion(self, time_usec: int, velocity: np.ndarray | None) -> None:
         """Differentiate GPS velocity for the attitude filter's acceleration compensation."""

@@ -115,6 +115,14 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("ATT_W_MAG", 0.2, 0.0, 5.0, "1/s", "attitude filter: magnetometer correction gain"),
     _f("ATT_W_GYRO_BIAS", 0.05, 0.0, 1.0, "1/s^2", "attitude filter: gyro bias learning gain"),
     _f("EKF2_MAG_DECL", 3.0, -180.0, 180.0, "deg", "magnetic declination, east positive (3: Zurich)"),
+    _i(
+        "EKF2_DECL_TYPE",
+        1,
+        0,
+        1,
+        "1: declination from the World Magnetic Model at the GPS origin (as PX4's geo_lookup); "
+        "0: EKF2_MAG_DECL",
+    ),
     _f("EKF2_ACC_NOISE", 0.35, 0.01, 5.0, "m/s^2", "accelerometer noise for the position filter"),
     _f("EKF2_ACC_B_NOISE", 0.003, 0.0, 1.0, "m/s^3", "accelerometer bias random walk"),
     _f("EKF2_GPS_P_NOISE", 0.5, 0.01, 10.0, "m", "GPS position noise floor"),

@@ -31,6 +31,7 @@ TETHER_MODELS = ("geometric", "paper")
 TETHER_LAYOUTS = ("ground", "hanging")
 LOCKSTEP_MODES = ("auto", "on", "off")
 ZENOH_MODES = ("peer", "client")
+MAG_FIELD_MODELS = ("wmm", "fixed")
 
 
 class ConfigError(ValueError):
@@ -197,6 +198,11 @@ class ImuConfig:
 class MagConfig:
     """Magnetometer: the Earth's field at home, rotated into the body, plus white noise."""
 
+    field_model: str = _doc(
+        "'wmm': the World Magnetic Model 2025 at [home] on the date of sensors.gps.utc_start (the three "
+        "values below are then ignored); 'fixed': the three values below",
+        default="wmm",
+    )
     inclination_deg: float = _doc("deg, dip below the horizontal (positive: field points down)", default=63.3)
     declination_deg: float = _doc("deg, east of true north", default=3.0)
     strength_gauss: float = _doc("gauss, total field", default=0.48)
@@ -616,6 +622,11 @@ def validate(config: SimConfig, source: str = "config") -> None:
     positive(g, "sensors.gps", "wander_time_s")
     need(0 <= g.satellites <= 255, "sensors.gps.satellites", f"expected 0..255, got {g.satellites!r}")
     need(g.delay_s <= 2.0, "sensors.gps.delay_s", f"expected at most 2 s, got {g.delay_s!r}")
+    need(
+        config.sensors.mag.field_model in MAG_FIELD_MODELS,
+        "sensors.mag.field_model",
+        f"expected one of {list(MAG_FIELD_MODELS)}, got {config.sensors.mag.field_model!r}",
+    )
     if g.utc_start:
         from sitl.utc import parse_utc
 

@@ -14,6 +14,7 @@ stopped for good, status still served).
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import gc
 import json
@@ -31,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl import config as config_module
-from sitl import faults, sensors, truth, utc, world
+from sitl import faults, magnetic, sensors, truth, utc, world
 from sitl.config import SimConfig
 from sitl.geodesy import Geodetic, LocalFrame
 from sitl.hil_link import HilLink, PollResult
@@ -107,16 +108,17 @@ class SimulationServer:
         generators = sensors.spawn_generators(config.seed)
         noise_free = config.sensors.noise_free
         self.imu = sensors.Imu(config.sensors.imu, generators["imu"], rates.sensor_hz, noise_free)
-        self.mag = sensors.Magnetometer(config.sensors.mag, generators["mag"], noise_free)
+        # HIL_GPS.time_usec is UTC (PX4 copies it into its UTC time): the start epoch + simulation time.
+        start = config.sensors.gps.utc_start
+        self.utc_start = utc.parse_utc(start) if start else datetime.datetime.now(datetime.timezone.utc)
+        self.utc_start_usec = utc.epoch_usec(self.utc_start)
+        self.mag_config = self._magnetic_field(config)
+        self.mag = sensors.Magnetometer(self.mag_config, generators["mag"], noise_free)
         self.baro = sensors.Barometer(config.sensors.baro, generators["baro"], rates.sensor_hz, noise_free)
         self.gps = sensors.Gps(
             config.sensors.gps, generators["gps"], self.local, rates.gps_hz, rates.sensor_hz, noise_free
         )
         self.encoder = HilEncoder(config.link.system_id, config.link.component_id)
-        # HIL_GPS.time_usec is UTC (PX4 copies it into its UTC time): the start epoch + simulation time.
-        start = config.sensors.gps.utc_start
-        self.utc_start = utc.parse_utc(start) if start else datetime.datetime.now(datetime.timezone.utc)
-        self.utc_start_usec = utc.epoch_usec(self.utc_start)
 
         self.commands = np.zeros(self.motor_count)
         self._stopped_motors = np.zeros(self.motor_count)
@@ -169,6 +171,34 @@ class SimulationServer:
         self.zenoh_session = None
         self.truth_channel = None
         self.command_channel = None
+
+    def _magnetic_field(self, config: SimConfig) -> config_module.MagConfig:
+        """The magnetometer's field: the World Magnetic Model at home on the run's date, or as given."""
+        mag = config.sensors.mag
+        if mag.field_model != "wmm":
+            return mag
+        home = config.home
+        year = utc.decimal_year(self.utc_start)
+        try:
+            field = magnetic.world_magnetic_model(home.latitude_deg, home.longitude_deg, home.altitude_m, year)
+        except ValueError as exc:
+            raise ValueError(
+                f"sensors.mag.field_model 'wmm' at the date of sensors.gps.utc_start ({year:.2f}): {exc}; "
+                "give a date from 2025 to 2029, or field_model = 'fixed'"
+            ) from None
+        log.info(
+            "magnetic field at home (WMM2025, %.3f): declination %.2f deg, inclination %.2f deg, %.4f gauss",
+            field.decimal_year,
+            field.declination_deg,
+            field.inclination_deg,
+            field.intensity_gauss,
+        )
+        return dataclasses.replace(
+            mag,
+            declination_deg=field.declination_deg,
+            inclination_deg=field.inclination_deg,
+            strength_gauss=field.intensity_gauss,
+        )
 
     # ================================================================== lifecycle
     def open(self) -> None:
@@ -842,6 +872,12 @@ class SimulationServer:
                 "motor_health": self.rotors.health.tolist(),
                 "motor_count": self.motor_count,
                 "utc_start": self.utc_start.isoformat(),
+                "magnetic_field": {
+                    "model": self.config.sensors.mag.field_model,
+                    "declination_deg": self.mag_config.declination_deg,
+                    "inclination_deg": self.mag_config.inclination_deg,
+                    "intensity_gauss": self.mag_config.strength_gauss,
+                },
             },
         }
         self._running_json = json.dumps(data)

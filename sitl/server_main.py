@@ -188,7 +188,7 @@ def main(argv: list[str]) -> int:
             file=sys.stderr,
         )
         return 2
-    except ValueError as exc:  # vehicle_model rejects a parameter the configuration let through
+    except ValueError as exc:  # vehicle_model (or the magnetic model's dates) rejects the configuration
         print(f"tethersim sim: configuration error: {exc}", file=sys.stderr)
         return 2
     try:
