@@ -180,7 +180,9 @@ class SimulationServer:
         home = config.home
         year = utc.decimal_year(self.utc_start)
         try:
-            field = magnetic.world_magnetic_model(home.latitude_deg, home.longitude_deg, home.altitude_m, year)
+            field = magnetic.world_magnetic_model(
+                home.latitude_deg, home.longitude_deg, home.altitude_m, year
+            )
         except ValueError as exc:
             raise ValueError(
                 f"sensors.mag.field_model 'wmm' at the date of sensors.gps.utc_start ({year:.2f}): {exc}; "
