@@ -1,0 +1,94 @@
+"""The heading at homes far apart: the physics server's field comes from the World Magnetic Model at
+`[home]` and the autopilot takes its declination from the same model at its GPS origin, so the
+heading estimate is right in Lisbon (declination about -1 deg), Reykjavik (-11 deg, a steep field)
+and Sydney (+13 deg), where a fixed 3 deg would be off by up to 14 deg. Real `tethersim sim` and
+`tethersim autopilot` processes, a pymavlink ground station, the truth from Zenoh."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+
+import pytest
+import zenoh
+from stack_procs import Gcs, Stack
+
+pytestmark = pytest.mark.integration
+
+START_YAW_DEG = 40.0
+HOMES = {
+    "lisbon": (38.7223, -9.1393, 50.0),
+    "reykjavik": (64.1466, -21.9426, 20.0),
+    "sydney": (-33.8688, 151.2093, 30.0),
+}
+
+
+def wrap(deg: float) -> float:
+    return (deg + 180.0) % 360.0 - 180.0
+
+
+class TruthYaw:
+    def __init__(self, endpoint: str) -> None:
+        config = {
+            "mode": "peer",
+            "connect": {"endpoints": [endpoint]},
+            "listen": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}},
+        }
+        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+        self.lock = threading.Lock()
+        self.samples: list[tuple[float, float, float]] = []  # (time, yaw deg, height)
+        self.sub = self.session.declare_subscriber("tethersim/drone1/truth/state", self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        p = json.loads(sample.payload.to_bytes())
+        with self.lock:
+            self.samples.append((p["time"], p["euler_deg"][2], -p["position"][2]))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+@pytest.mark.parametrize("home", sorted(HOMES))
+def test_heading_estimate_is_right_and_held_far_from_the_default_home(tmp_path, home):
+    lat, lon, alt = HOMES[home]
+    config = tmp_path / "home.toml"
+    config.write_text(
+        f"[home]\nlatitude_deg = {lat}\nlongitude_deg = {lon}\naltitude_m = {alt}\n"
+        f"[start]\nyaw_deg = {START_YAW_DEG}\n"
+    )
+    sim_args = ("--config", str(config), "--utc-start", "2026-06-01T12:00:00Z")
+    stack = Stack(tmp_path, sim_args=sim_args, zenoh=True)
+    gcs = Gcs(stack.gcs_remote)
+    truth = TruthYaw(stack.zenoh)
+    try:
+        gcs.connect()
+        # On the ground: the estimate agrees with the true heading once the GPS origin is known.
+        gcs.wait(lambda m: True, ("HOME_POSITION",), 60.0, "HOME_POSITION (GPS origin)")
+        att = gcs.wait(lambda m: True, ("ATTITUDE",), 10.0, "ATTITUDE")
+        att = gcs.wait(lambda m: True, ("ATTITUDE",), 10.0, "ATTITUDE")
+        assert abs(wrap(math.degrees(att.yaw) - START_YAW_DEG)) < 3.0, math.degrees(att.yaw)
+
+        gcs.set_param("MIS_TAKEOFF_ALT", 2.0)
+        gcs.take_off()
+        # Hover for 3 s of simulation time: the true heading stays where it was, and so does the estimate.
+        first = gcs.position()
+        while True:
+            msg = gcs.wait(lambda m: True, ("ATTITUDE",), 10.0, "ATTITUDE")
+            assert abs(wrap(math.degrees(msg.yaw) - START_YAW_DEG)) < 3.0, math.degrees(msg.yaw)
+            if (msg.time_boot_ms - first.time_boot_ms) * 1e-3 >= 3.0:
+                break
+        with truth.lock:
+            airborne = [(t, yaw) for t, yaw, h in truth.samples if h > 1.0]
+        assert len(airborne) > 10, "truth samples in the air"
+        worst = max(abs(wrap(yaw - START_YAW_DEG)) for _, yaw in airborne)
+        print(home, "worst true yaw error in the air", worst)
+        # A weak horizontal field (Reykjavik: 0.13 gauss) lets the take-off transient turn it a few
+        # degrees; a wrong declination would be off by its whole error (14 deg there), all the time.
+        assert worst < 5.0
+    finally:
+        truth.close()
+        gcs.close()
+        stack.stop()
