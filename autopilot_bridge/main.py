@@ -76,6 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="where the API link sends (MAVSDK udpin://0.0.0.0:14540 listens there)",
     )
+    ap.add_argument(
+        "--airframe",
+        choices=airframes(),
+        help="a parameter set shipped for a known vehicle (autopilot_bridge/airframes/NAME.toml), "
+        "applied before --params",
+    )
     ap.add_argument("--params", type=Path, help="TOML file with a [params] table of NAME = value")
     ap.add_argument(
         "--param",
@@ -88,16 +94,25 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def load_params(path: Path | None, overrides: list[str]) -> ParamTable:
-    """The parameter table with the file's and the command line's values applied; errors name the culprit."""
+AIRFRAMES = Path(__file__).resolve().parent / "airframes"
+
+
+def airframes() -> list[str]:
+    """The names of the parameter sets shipped in autopilot_bridge/airframes/."""
+    return sorted(p.stem for p in AIRFRAMES.glob("*.toml"))
+
+
+def load_params(path: Path | None, overrides: list[str], airframe: str | None = None) -> ParamTable:
+    """The parameter table with the airframe's, the file's and the command line's values applied (in
+    that order); errors name the culprit."""
     table = ParamTable()
     items: list[tuple[str, float]] = []
-    if path is not None:
-        with path.open("rb") as f:
+    for source in ([AIRFRAMES / f"{airframe}.toml"] if airframe else []) + ([path] if path else []):
+        with source.open("rb") as f:
             data = tomllib.load(f)
         section = data.get("params", {})
         if not isinstance(section, dict):
-            raise ValueError(f"{path}: [params] must be a table")
+            raise ValueError(f"{source}: [params] must be a table")
         items += [(str(k), v) for k, v in section.items()]
     for text in overrides:
         name, sep, value = text.partition("=")
@@ -212,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
-        params = load_params(args.params, args.param)
+        params = load_params(args.params, args.param, args.airframe)
     except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
         print(f"tethersim autopilot: {exc}", file=sys.stderr)
         return 2

@@ -85,6 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--no-zenoh", action="store_true", help="no Zenoh: no truth, no mirror, no dashboard")
     ap.add_argument("--config", help="physics server configuration (TOML; tethersim sim --print-config)")
+    ap.add_argument(
+        "--airframe",
+        choices=("iris",),
+        help="a known vehicle for both: the server's preset and the autopilot's parameter set (PX4's iris)",
+    )
     ap.add_argument("--vehicle", default="drone1", help="vehicle name in the Zenoh keys (default drone1)")
     ap.add_argument("--dashboard-port", type=int, default=8050, help="HTTP port of the live dashboard")
     ap.add_argument("--no-dashboard", action="store_true", help="do not start the web dashboard")
@@ -111,6 +116,7 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     ]
     sim += ["--no-zenoh"] if args.no_zenoh else ["--zenoh-listen", args.zenoh]
     sim += ["--vehicle", args.vehicle] + (["--config", args.config] if args.config else [])
+    sim += ["--preset", args.airframe] if getattr(args, "airframe", None) else []
     autopilot = [
         *python,
         "autopilot",
@@ -127,6 +133,7 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         "--log-level",
         "WARNING",
     ]
+    autopilot += ["--airframe", args.airframe] if getattr(args, "airframe", None) else []
     children = [("physics server", sim), ("autopilot", autopilot)]
     if not args.no_zenoh:
         children.append(

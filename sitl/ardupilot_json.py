@@ -121,7 +121,8 @@ def motor_map(frame: rotors.Frame) -> list[int]:
     mapping = []
     for angle, spin in table:
         gap = np.abs((angles - angle + 180.0) % 360.0 - 180.0)
-        candidates = [i for i in range(frame.count) if gap[i] < 1.0 and frame.spin[i] == spin]
+        # Same quadrant (asymmetric frames such as the iris put rotors up to ~15 deg off the diagonal).
+        candidates = [i for i in range(frame.count) if gap[i] < 40.0 and frame.spin[i] == spin]
         if len(candidates) != 1:
             raise ValueError(f"no single rotor of {frame.name} at {angle:g} deg spinning {spin:+g}")
         mapping.append(candidates[0])

@@ -25,7 +25,7 @@ else:  # pragma: no cover - Python 3.10
 
 import tomli_w
 
-PRESETS = ("field", "paper")
+PRESETS = ("field", "paper", "iris")
 FRAMES = ("quad_x", "octo_x")
 TETHER_MODELS = ("geometric", "paper")
 TETHER_LAYOUTS = ("ground", "hanging")
@@ -83,6 +83,9 @@ class VehicleConfig:
     )
     arm_length: float = _doc("m, centre to rotor axis", default=0.36)
     frame: str = _doc("rotor layout: 'quad_x' or 'octo_x' (PX4 motor order)", default="quad_x")
+    rotor_positions: tuple[tuple[float, float], ...] = _doc(
+        "m, (x, y) of each rotor in body FRD, PX4 motor order; empty: a ring of arm_length", default=()
+    )
     drag_area: float = _doc("m^2, drag coefficient times frontal area (quadratic drag)", default=0.05)
     gear_points: tuple[tuple[float, float, float], ...] = _doc(
         "m, landing-gear feet in body FRD",
@@ -100,6 +103,10 @@ class RotorConfig:
     max_thrust: float = _doc("N per motor at command 1", default=12.0)
     torque_coefficient: float = _doc("m, drag torque (N m) per newton of thrust", default=0.016)
     time_constant: float = _doc("s, first-order lag of rotor speed behind the command", default=0.03)
+    time_constant_down: float = _doc(
+        "s, lag when a rotor slows down (Gazebo's timeConstantDown); 0: the same as time_constant",
+        default=0.0,
+    )
     max_speed_rad_s: float = _doc(
         "rad/s, rotor speed at command 1 (only reported: ArduPilot JSON motor rpm)", default=1100.0
     )
@@ -327,7 +334,9 @@ class SimConfig:
     """The whole configuration of one physics server."""
 
     preset: str = _doc(
-        "'field' (tethered drone at a ground winch) or 'paper' (Table 1 bench case)", default="field"
+        "'field' (tethered drone at a ground winch), 'paper' (Table 1 bench case) or 'iris' (PX4's "
+        "Gazebo-classic iris on the field tether)",
+        default="field",
     )
     vehicle_name: str = _doc("the <vehicle> of the Zenoh keys tethersim/<vehicle>/...", default="drone1")
     seed: int = _doc("every random source derives from this", default=0)
@@ -354,6 +363,28 @@ class SimConfig:
 
 
 # ------------------------------------------------------------------------------------------ presets
+# PX4's iris, as Gazebo-classic models it (PX4-SITL_gazebo-classic models/iris/iris.sdf.jinja): base
+# link 1.5 kg plus four 5 g rotors, a 15 g IMU and a 10 g GPS link; the base link's inertia; rotor
+# joints at (0.13, -0.22), (-0.13, 0.2), (0.13, 0.22), (-0.13, -0.2) m in Gazebo's FLU body frame,
+# i.e. front right, rear left, front left, rear right in FRD (PX4's motor order, 1 and 2 CCW);
+# motorConstant 5.84e-6 N/(rad/s)^2 at maxRotVelocity 1100 rad/s (7.07 N per rotor), momentConstant
+# 0.06 m, timeConstantUp 0.0125 s, timeConstantDown 0.025 s. docs/px4.md cites them.
+IRIS_VEHICLE = VehicleConfig(
+    mass=1.545,
+    inertia=(0.029125, 0.029125, 0.055225),
+    arm_length=0.247,  # m, mean distance of the four rotors from the centre (0.2555 front, 0.2385 rear)
+    rotor_positions=((0.13, 0.22), (-0.13, -0.20), (0.13, -0.22), (-0.13, 0.20)),
+    gear_points=((0.12, 0.12, 0.12), (0.12, -0.12, 0.12), (-0.12, 0.12, 0.12), (-0.12, -0.12, 0.12)),
+)
+IRIS_ROTORS = RotorConfig(
+    max_thrust=5.84e-6 * 1100.0**2,
+    torque_coefficient=0.06,
+    time_constant=0.0125,
+    time_constant_down=0.025,
+    max_speed_rad_s=1100.0,
+)
+
+
 def preset(name: str) -> SimConfig:
     """The defaults of a named preset."""
     if name == "field":
@@ -371,6 +402,8 @@ def preset(name: str) -> SimConfig:
             anchored=False,
         )
         return SimConfig(preset="paper", tether=tether)
+    if name == "iris":
+        return SimConfig(preset="iris", vehicle=IRIS_VEHICLE, rotors=IRIS_ROTORS)
     raise ConfigError("preset", "preset", f"expected one of {list(PRESETS)}, got {name!r}")
 
 
@@ -540,6 +573,15 @@ def validate(config: SimConfig, source: str = "config") -> None:
     need(v.frame in FRAMES, "vehicle.frame", f"expected one of {list(FRAMES)}, got {v.frame!r}")
     non_negative(v, "vehicle", "drag_area", "gear_stiffness", "gear_damping", "gear_friction")
     positive(config.rotors, "rotors", "max_thrust", "torque_coefficient", "time_constant", "max_speed_rad_s")
+    non_negative(config.rotors, "rotors", "time_constant_down")
+    if config.vehicle.rotor_positions:
+        count = {"quad_x": 4, "octo_x": 8}.get(config.vehicle.frame, 0)
+        need(
+            len(config.vehicle.rotor_positions) == count,
+            "vehicle.rotor_positions",
+            f"expected {count} (x, y) pairs for {config.vehicle.frame}, "
+            f"got {len(config.vehicle.rotor_positions)}",
+        )
 
     t = config.tether
     need(t.links >= 0, "tether.links", f"expected an integer >= 0, got {t.links!r}")

@@ -105,12 +105,17 @@ def build_model(config: SimConfig) -> TetheredMulticopter:
 
 
 def build_rotors(config: SimConfig) -> rotors.Rotors:
-    frame = rotors.frame_by_name(config.vehicle.frame, config.vehicle.arm_length)
+    v = config.vehicle
+    positions = np.array(v.rotor_positions) if v.rotor_positions else None
+    frame = rotors.frame_by_name(v.frame, v.arm_length, positions)
     r = config.rotors
     return rotors.Rotors(
         frame,
         rotors.RotorParams(
-            max_thrust=r.max_thrust, torque_coefficient=r.torque_coefficient, time_constant=r.time_constant
+            max_thrust=r.max_thrust,
+            torque_coefficient=r.torque_coefficient,
+            time_constant=r.time_constant,
+            time_constant_down=r.time_constant_down or None,
         ),
     )
 

@@ -50,10 +50,22 @@ def octo_x(arm_length: float = 0.36) -> Frame:
 FRAMES = {"quad_x": quad_x, "octo_x": octo_x}
 
 
-def frame_by_name(name: str, arm_length: float) -> Frame:
+def frame_by_name(name: str, arm_length: float, positions: np.ndarray | None = None) -> Frame:
+    """The named layout (its motor order and spins); `positions` (k, 2) in body FRD (m) places the
+    rotors where an asymmetric airframe has them (PX4's iris), instead of on one ring of arm_length."""
     if name not in FRAMES:
         raise ValueError(f"frame must be one of {sorted(FRAMES)}, got {name!r}")
-    return FRAMES[name](arm_length)
+    frame = FRAMES[name](arm_length)
+    if positions is None or len(positions) == 0:
+        return frame
+    positions = np.array(positions, dtype=float)
+    if positions.shape != (frame.count, 2) or not np.all(np.isfinite(positions)):
+        raise ValueError(f"rotor positions for {name} must be {frame.count} finite (x, y) pairs")
+    ring = np.arctan2(frame.positions[:, 1], frame.positions[:, 0])
+    given = np.arctan2(positions[:, 1], positions[:, 0])
+    if np.any(np.abs((given - ring + np.pi) % (2 * np.pi) - np.pi) > np.radians(40.0)):
+        raise ValueError(f"rotor positions must follow {name}'s motor order (PX4's: motor 1 front right)")
+    return Frame(name=name, positions=positions, spin=frame.spin)
 
 
 @dataclass(frozen=True)
@@ -62,14 +74,18 @@ class RotorParams:
 
     max_thrust: float = 12.0  # N per motor at command 1 (thrust-to-weight about 2 on Table 1's quad)
     torque_coefficient: float = 0.016  # m: drag torque (N m) per newton of thrust
-    time_constant: float = 0.03  # s, first-order lag of rotor speed behind the command
+    time_constant: float = 0.03  # s, first-order lag of rotor speed behind the command (spinning up)
     health: np.ndarray | None = None  # (k,) thrust multipliers, 1 healthy, 0 failed; None all healthy
+    time_constant_down: float | None = None  # s, lag slowing down (Gazebo's timeConstantDown); None: same
 
     def __post_init__(self) -> None:
         for name in ("max_thrust", "torque_coefficient", "time_constant"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"RotorParams.{name} must be > 0, got {value!r}")
+        down = self.time_constant_down
+        if down is not None and not (math.isfinite(down) and down > 0.0):
+            raise ValueError(f"RotorParams.time_constant_down must be > 0, got {down!r}")
 
 
 def allocation_matrix(frame: Frame, torque_coefficient: float) -> np.ndarray:
@@ -93,6 +109,7 @@ class Rotors:
         self.speeds = np.zeros(self.frame.count)
         self._lag_dt = math.nan  # the dt that _lag_alpha was computed for
         self._lag_alpha = 0.0
+        self._lag_alpha_down: float | None = None
         self._allocation = allocation_matrix(self.frame, self.params.torque_coefficient)
         self._health = np.ones(self.frame.count) if self.params.health is None \
             else np.array(self.params.health, dtype=float)
@@ -117,7 +134,13 @@ class Rotors:
         if dt != self._lag_dt:
             self._lag_dt = dt
             self._lag_alpha = 1.0 - math.exp(-dt / self.params.time_constant)
-        self.speeds = self.speeds + self._lag_alpha * (u - self.speeds)
+            down = self.params.time_constant_down
+            self._lag_alpha_down = None if down is None else 1.0 - math.exp(-dt / down)
+        change = u - self.speeds
+        if self._lag_alpha_down is None:
+            self.speeds = self.speeds + self._lag_alpha * change
+        else:
+            self.speeds = self.speeds + np.where(change > 0.0, self._lag_alpha, self._lag_alpha_down) * change
 
     def thrusts(self) -> np.ndarray:
         """Per-motor thrust (N)."""

@@ -138,3 +138,28 @@ def test_octo_frame_has_eight_motors():
     rotors.step(np.full(8, 0.5), 1.0)
     thrust, moment = rotors.wrench()
     assert thrust == pytest.approx(8 * 12.0 * 0.25, rel=1e-3) and np.abs(moment).max() < 1e-9
+
+
+def test_iris_preset_is_gazebos_iris_and_maps_onto_arducopter_motors():
+    from sitl import ardupilot_json
+
+    iris = config.preset("iris")
+    rotors = world.build_rotors(iris)
+    # Gazebo's iris (FLU in the sdf) in FRD: front right, rear left, front left, rear right.
+    assert rotors.frame.positions.tolist() == [[0.13, 0.22], [-0.13, -0.2], [0.13, -0.22], [-0.13, 0.2]]
+    assert rotors.frame.spin.tolist() == [1.0, 1.0, -1.0, -1.0]  # 1 and 2 CCW, as the sdf's turningDirection
+    assert rotors.params.max_thrust == pytest.approx(5.84e-6 * 1100.0**2)
+    for _ in range(2000):
+        rotors.step(np.ones(4), 0.001)
+    thrust, moment = rotors.wrench()
+    assert thrust == pytest.approx(4 * 7.0664, rel=1e-6)
+    assert np.abs(moment).max() < 1e-9  # balanced at equal commands despite the asymmetric arms
+    # Spinning down is slower than up (timeConstantDown 0.025 s against timeConstantUp 0.0125 s).
+    up = world.build_rotors(iris)
+    up.step(np.ones(4), 0.0125)
+    down = world.build_rotors(iris)
+    down.speeds = np.ones(4)
+    down.step(np.zeros(4), 0.0125)
+    assert up.speeds[0] == pytest.approx(1 - np.exp(-1.0))
+    assert 1 - down.speeds[0] == pytest.approx(1 - np.exp(-0.5))
+    assert ardupilot_json.motor_map(rotors.frame) == [0, 1, 2, 3]
