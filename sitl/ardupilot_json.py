@@ -18,7 +18,6 @@ and spin, so the geometry has one home and a mismatch is an error, not a silent 
 
 from __future__ import annotations
 
-import json
 import math
 import struct
 from collections import Counter
@@ -143,8 +142,10 @@ def motor_commands(packet: ServoPacket, mapping: list[int]) -> np.ndarray:
     return commands
 
 
-def _vector(values: np.ndarray) -> list[float]:
-    return [float(v) for v in values]
+_STATE_FORMAT = (
+    '{"timestamp":%r,"imu":{"gyro":[%r,%r,%r],"accel_body":[%r,%r,%r]},'
+    '"position":[%r,%r,%r],"velocity":[%r,%r,%r],"quaternion":[%r,%r,%r,%r]'
+)
 
 
 def encode_state(
@@ -161,22 +162,20 @@ def encode_state(
     """One JSON line (compact, newline-framed, as `JSON::recv_fdm` splits on '\\n').
 
     quaternion is (w, x, y, z), body FRD to NED (ArduPilot's q1..q4); apparent_wind is (direction rad,
-    clockwise from the nose with 0 = head to wind; speed m/s); rpm in the frame's (PX4) order.
+    clockwise from the nose with 0 = head to wind; speed m/s); rpm in the frame's (PX4) order. Written
+    with a format string rather than json.dumps (a third of the frame's cost at 400 Hz); every value
+    is a finite Python float (the caller's state is checked for divergence), so the text is JSON.
     """
-    data: dict[str, object] = {
-        "timestamp": time_s,
-        "imu": {"gyro": _vector(gyro), "accel_body": _vector(accel_body)},
-        "position": _vector(position_ned),
-        "velocity": _vector(velocity_ned),
-        "quaternion": _vector(quaternion),
-    }
+    vectors = np.concatenate([gyro, accel_body, position_ned, velocity_ned, quaternion]).tolist()
+    text = _STATE_FORMAT % (float(time_s), *vectors)
     if rangefinder_m is not None and math.isfinite(rangefinder_m):
-        data["rng_1"] = rangefinder_m
+        text += f',"rng_1":{float(rangefinder_m)!r}'
     if apparent_wind is not None:
-        data["windvane"] = {"direction": apparent_wind[0], "speed": apparent_wind[1]}
+        direction, speed = float(apparent_wind[0]), float(apparent_wind[1])
+        text += f',"windvane":{{"direction":{direction!r},"speed":{speed!r}}}'
     if rpm is not None:
-        data["motor"] = {"rpm": _vector(rpm)}
-    return ("\n" + json.dumps(data, separators=(",", ":"), allow_nan=False) + "\n").encode()
+        text += ',"motor":{"rpm":[' + ",".join(repr(v) for v in np.asarray(rpm, dtype=float).tolist()) + "]}"
+    return ("\n" + text + "}\n").encode()
 
 
 def apparent_wind(
