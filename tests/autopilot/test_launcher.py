@@ -152,3 +152,25 @@ def test_killing_up_outright_takes_its_children_along():
         for pid in pids(lines).values():
             if alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_up_airframe_iris_starts_the_iris_server_and_the_iris_autopilot():
+    proc = launch("--no-zenoh", "--airframe", "iris")
+    lines: list[str] = []
+    try:
+        read_until(proc, r"sim\s+\d+\.\d s\s+x\d+\.\d real time", 90, lines)
+        children = pids(lines)
+        argv = {}
+        for name in ("physics server", "autopilot"):
+            with open(f"/proc/{children[name]}/cmdline", "rb") as f:
+                argv[name] = f.read().decode().split("\0")
+        server, autopilot = argv["physics server"], argv["autopilot"]
+        assert server[server.index("--preset") + 1] == "iris"
+        assert autopilot[autopilot.index("--airframe") + 1] == "iris"
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
