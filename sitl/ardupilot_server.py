@@ -61,20 +61,19 @@ class JsonLink:
         return self.peer is not None and time.perf_counter() - self.last_receive < _SILENT_AFTER_S
 
     def receive(self, timeout: float) -> list[tuple[bytes, tuple[str, int]]]:
+        """The next datagram (in lockstep there is one at a time; a backlog is read one per call)."""
         ready, _, _ = select.select([self._sock], [], [], max(0.0, timeout))
-        packets = []
-        while ready:
-            try:
-                data, sender = self._sock.recvfrom(65536)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:  # e.g. ICMP port unreachable from an earlier answer: not fatal
-                log.debug("udp receive: %s", exc)
-                break
-            packets.append((data, sender))
-        if packets:
-            self.last_receive = time.perf_counter()
-        return packets
+        if not ready:
+            return []
+        try:
+            data, sender = self._sock.recvfrom(65536)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError as exc:  # e.g. ICMP port unreachable from an earlier answer: not fatal
+            log.debug("udp receive: %s", exc)
+            return []
+        self.last_receive = time.perf_counter()
+        return [(data, sender)]
 
     def send(self, data: bytes, to: tuple[str, int]) -> None:
         try:
