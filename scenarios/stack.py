@@ -51,6 +51,9 @@ class Ports:
         return f"tcp/127.0.0.1:{self.zenoh}"
 
 
+SCENARIO_UTC_START = "2026-01-01T00:00:00Z"  # within the World Magnetic Model 2025's life (to 2030)
+
+
 def server_config(
     config: sim_config.SimConfig, ports: Ports, run_dir: Path, speed: float | None, sample_hz: float = 0.0
 ) -> sim_config.SimConfig:
@@ -79,7 +82,13 @@ def server_config(
     truth_hz = sample_hz if sample_hz > 0 else max(config.rates.truth_hz, 100.0)
     rates = dataclasses.replace(config.rates, truth_max_wall_hz=0.0, truth_hz=truth_hz)
     logs = dataclasses.replace(config.log, run_dir=str(run_dir), divergence_log="")
-    return dataclasses.replace(config, link=link, zenoh=zenoh, rates=rates, log=logs)
+    # A fixed UTC epoch unless the scenario gives one: the magnetic field and the autopilot's
+    # declination follow the date, and a run must not depend on when it was started.
+    gps = config.sensors.gps
+    if not gps.utc_start:
+        gps = dataclasses.replace(gps, utc_start=SCENARIO_UTC_START)
+    sensors = dataclasses.replace(config.sensors, gps=gps)
+    return dataclasses.replace(config, link=link, zenoh=zenoh, rates=rates, log=logs, sensors=sensors)
 
 
 def params_toml(params: ParamTable) -> str:
