@@ -17,9 +17,11 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot_bridge.mavlink_signing import load_key
 from autopilot_bridge.topics import NavState
 from scenarios.processes import die_with_parent
 
@@ -93,11 +95,22 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--vehicle", default="drone1", help="vehicle name in the Zenoh keys (default drone1)")
     ap.add_argument("--dashboard-port", type=int, default=8050, help="HTTP port of the live dashboard")
     ap.add_argument("--no-dashboard", action="store_true", help="do not start the web dashboard")
+    ap.add_argument("--foxglove-port", type=int, default=8765, help="live Foxglove WebSocket port")
+    ap.add_argument("--no-foxglove", action="store_true", help="do not start the live Foxglove server")
     ap.add_argument("--seed", type=int, default=0, help="seed of the simulation's random sources")
     ap.add_argument(
         "--duration", type=float, default=0.0, help="stop everything after this many wall seconds"
     )
     ap.add_argument("--status-interval", type=float, default=0.5, help="seconds between status updates")
+    ap.add_argument(
+        "--gcs-host",
+        default="127.0.0.1",
+        help="address of the ground station the autopilot's GCS link sends to (default 127.0.0.1)",
+    )
+    ap.add_argument(
+        "--signing-key-file",
+        help="MAVLink 2 signing key for the autopilot (64 hex digits); see docs/autopilot.md",
+    )
     return ap
 
 
@@ -126,6 +139,8 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         str(args.gcs_port),
         "--gcs-remote",
         f"127.0.0.1:{args.qgc_port}",
+        *(["--gcs-host", args.gcs_host] if args.gcs_host != "127.0.0.1" else []),
+        *(["--signing-key-file", args.signing_key_file] if args.signing_key_file else []),
         "--api-port",
         str(args.api_port),
         "--api-remote",
@@ -157,6 +172,9 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
                 ("dashboard", [*python, "dashboard", "--port", str(args.dashboard_port), "--connect",
                                args.zenoh, "--vehicle", args.vehicle, "--log-level", "WARNING"])
             )
+        if not args.no_foxglove:
+            children.append(("foxglove server", [*python, "telemetry", "--log-level", "WARNING", "foxglove",
+                                                 "--port", str(args.foxglove_port), "--connect", args.zenoh]))
     return children
 
 
@@ -182,6 +200,8 @@ def connection_help(args: argparse.Namespace) -> str:
         lines.append(f"  Dashboard      : http://127.0.0.1:{args.dashboard_port}")
     elif not args.no_zenoh and not args.no_dashboard:
         lines.append("  Dashboard      : not installed (pip install 'tethersim[dashboard]', or make run)")
+    if not args.no_zenoh and not args.no_foxglove:
+        lines.append(f"  Foxglove       : ws://127.0.0.1:{args.foxglove_port}   (Foxglove: Open connection)")
     lines.append("Ctrl-C stops everything.")
     return "\n".join(lines)
 
@@ -295,6 +315,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.speed < 0 or not math.isfinite(args.speed):
         print("tethersim up: --speed must be >= 0", file=sys.stderr)
         return 2
+    if args.signing_key_file:
+        try:
+            load_key(Path(args.signing_key_file))
+        except ValueError as exc:
+            print(f"tethersim up: {exc}", file=sys.stderr)
+            return 2
     launcher = Launcher(args)
     signal.signal(signal.SIGINT, launcher.request_stop)
     signal.signal(signal.SIGTERM, launcher.request_stop)
