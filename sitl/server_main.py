@@ -20,7 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tethersim sim",
         description="Physics server: steps the tethered multicopter and serves the PX4 simulator protocol "
-        "(MAVLink 2 over TCP) to one autopilot; truth on Zenoh. "
+        "(MAVLink 2 over TCP) to one autopilot, or ArduPilot's JSON SITL (--protocol ardupilot-json, "
+        "UDP); truth on Zenoh. "
         "`tethersim sim inject --help` injects faults into a running server.",
     )
     parser.add_argument("--config", type=Path, help="TOML configuration file (keys over the preset)")
