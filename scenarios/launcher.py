@@ -100,6 +100,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--no-zenoh", action="store_true", help="no Zenoh: no truth, no mirror, no dashboard")
     ap.add_argument("--config", help="physics server configuration (TOML; tethersim sim --print-config)")
+    ap.add_argument(
+        "--airframe",
+        choices=("iris",),
+        help="a known vehicle for both: the server's preset and the autopilot's parameter set (PX4's iris)",
+    )
     ap.add_argument("--vehicle", default="drone1", help="vehicle name in the Zenoh keys (default drone1)")
     ap.add_argument("--dashboard-port", type=int, default=8050, help="HTTP port of the live dashboard")
     ap.add_argument("--no-dashboard", action="store_true", help="do not start the web dashboard")
@@ -119,6 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--signing-key-file",
         help="MAVLink 2 signing key for the autopilot (64 hex digits); see docs/autopilot.md",
     )
+    ap.add_argument(
+        "--log-dir", default="logs", help="the autopilot's ULog directory (DIR/YYYY-MM-DD/HH_MM_SS.ulg)"
+    )
     return ap
 
 
@@ -137,6 +145,7 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     ]
     sim += ["--no-zenoh"] if args.no_zenoh else ["--zenoh-listen", args.zenoh]
     sim += ["--vehicle", args.vehicle] + (["--config", args.config] if args.config else [])
+    sim += ["--preset", args.airframe] if getattr(args, "airframe", None) else []
     autopilot = [
         *python,
         "autopilot",
@@ -152,9 +161,12 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         str(args.api_port),
         "--api-remote",
         f"127.0.0.1:{args.mavsdk_port}",
+        "--log-dir",
+        args.log_dir,
         "--log-level",
         "WARNING",
     ]
+    autopilot += ["--airframe", args.airframe] if getattr(args, "airframe", None) else []
     if args.personality != "px4":
         autopilot += ["--personality", args.personality, "--tcp-port", str(args.tcp_port)]
     children = [("physics server", sim), ("autopilot", autopilot)]

@@ -13,12 +13,15 @@ from sitl.config import ConfigError, SimConfig
 
 log = logging.getLogger("sitl.server_main")
 
+PROTOCOLS = ("hil", "ardupilot-json")
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tethersim sim",
         description="Physics server: steps the tethered multicopter and serves the PX4 simulator protocol "
-        "(MAVLink 2 over TCP) to one autopilot; truth on Zenoh. "
+        "(MAVLink 2 over TCP) to one autopilot, or ArduPilot's JSON SITL (--protocol ardupilot-json, "
+        "UDP); truth on Zenoh. "
         "`tethersim sim inject --help` injects faults into a running server.",
     )
     parser.add_argument("--config", type=Path, help="TOML configuration file (keys over the preset)")
@@ -26,8 +29,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--print-config", action="store_true", help="print the configuration as TOML and exit"
     )
+    parser.add_argument(
+        "--protocol",
+        choices=PROTOCOLS,
+        default="hil",
+        help="'hil': PX4's simulator protocol on TCP (default); "
+        "'ardupilot-json': ArduPilot's JSON SITL backend on UDP",
+    )
     parser.add_argument("--host", help="address to listen on for the autopilot (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, help="TCP port for the autopilot (default 4560)")
+    parser.add_argument(
+        "--port", type=int, help="port for the autopilot (default TCP 4560; UDP 9002 with ardupilot-json)"
+    )
     lock = parser.add_mutually_exclusive_group()
     lock.add_argument(
         "--lockstep",
@@ -49,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="pace at this multiple of real time; 0 = as fast as the lockstep autopilot answers (default 1)",
     )
     parser.add_argument("--seed", type=int, help="seed of every random source (default 0)")
+    parser.add_argument(
+        "--utc-start",
+        metavar="ISO8601",
+        help="UTC at simulation time 0, e.g. 2026-06-01T12:00:00Z (HIL_GPS time; default: the wall clock)",
+    )
     parser.add_argument("--noise-free", action="store_true", help="exact sensors: no noise, bias or drift")
     parser.add_argument("--vehicle", help="vehicle name in the Zenoh keys (default drone1)")
     parser.add_argument(
@@ -94,6 +111,10 @@ def apply_arguments(config: SimConfig, args: argparse.Namespace) -> SimConfig:
         link = dataclasses.replace(link, host=args.host)
     if args.port is not None:
         link = dataclasses.replace(link, port=args.port)
+    elif getattr(args, "protocol", "hil") == "ardupilot-json" and link.port == 4560:
+        from sitl.ardupilot_json import DEFAULT_PORT
+
+        link = dataclasses.replace(link, port=DEFAULT_PORT)
     if args.lockstep is not None:
         link = dataclasses.replace(link, lockstep=args.lockstep)
     if args.speed is not None:
@@ -112,6 +133,8 @@ def apply_arguments(config: SimConfig, args: argparse.Namespace) -> SimConfig:
         log_cfg = dataclasses.replace(log_cfg, run_dir=args.run_dir)
     if args.noise_free:
         sensors = dataclasses.replace(sensors, noise_free=True)
+    if args.utc_start is not None:
+        sensors = dataclasses.replace(sensors, gps=dataclasses.replace(sensors.gps, utc_start=args.utc_start))
     rates = config.rates
     if args.realtime_priority is not None:
         rates = dataclasses.replace(rates, realtime_priority=args.realtime_priority)
@@ -153,15 +176,20 @@ def main(argv: list[str]) -> int:
     from sitl.server import SimulationServer  # after parsing: --help and --print-config stay fast
     from vehicle_model import SimulationDiverged
 
+    server_class = SimulationServer
+    if args.protocol == "ardupilot-json":
+        from sitl.ardupilot_server import ArduPilotJsonServer
+
+        server_class = ArduPilotJsonServer
     try:
-        server = SimulationServer(config, divergence_log=args.divergence_log, summary_path=args.summary)
+        server = server_class(config, divergence_log=args.divergence_log, summary_path=args.summary)
     except SimulationDiverged as exc:  # the world cannot even come to rest: say so, start nothing
         print(
             f"tethersim sim: the initial state diverges while settling ({exc}); check the configuration",
             file=sys.stderr,
         )
         return 2
-    except ValueError as exc:  # vehicle_model rejects a parameter the configuration let through
+    except ValueError as exc:  # vehicle_model (or the magnetic model's dates) rejects the configuration
         print(f"tethersim sim: configuration error: {exc}", file=sys.stderr)
         return 2
     try:

@@ -135,3 +135,14 @@ def test_hover_passes_under_the_ardupilot_personality(tmp_path) -> None:
     assert result is not None
     modes = set((tmp_path / "timeseries.csv").read_text().split())
     assert any("GUIDED" in m for m in modes) and any("LAND" in m for m in modes)
+
+
+def test_the_autopilot_leaves_its_ulog_in_the_run_dir(two_hovers) -> None:
+    from pyulog import ULog
+
+    first, _, _ = two_hovers
+    (path,) = (first / "sitl" / "logs").rglob("*.ulg")
+    ulog = ULog(str(path))
+    lpos = ulog.get_dataset("vehicle_local_position").data
+    assert -lpos["z"].max() < 0.5 < -lpos["z"].min()  # from the ground up
+    assert ulog.logged_messages[0].message == "Armed"
