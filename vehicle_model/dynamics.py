@@ -125,10 +125,10 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
     if scal[F.ANCHOR] != 0.0 and n > 0:
         anchor_tension = F.anchor_force(pos, vel, scal, force)
     if reeling and reel_rate > 0.0:
-        # Paid-out cable joins node n-1 with the rim velocity -l-dot q_n (drum at rest): m-dot (u - v).
+        # Paid-out cable joins node n-1 with the rim velocity u = v_anchor - l-dot q_n: m-dot (u - v).
         inflow = density * reel_rate
         for a in range(3):
-            force[n - 1, a] += inflow * (-reel_rate * Q[n - 1, a] - vel[n - 1, a])
+            force[n - 1, a] += inflow * (scal[F.ANCHOR_VX + a] - reel_rate * Q[n - 1, a] - vel[n - 1, a])
     worst_cos = 1.0
     if scal[F.TETHER_MODEL] == 0.0:
         worst_cos = geometric_joint_moments(R, omega, Q, W, links, tau, root_moment, scratch)
@@ -275,13 +275,17 @@ def _state_rates(y, dy, n, thrust, moment, wind, links, node_mass, scal, J, J_in
 
 @njit(cache=True, inline="always")
 def _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reeling, reel_accel,
-         density, span_base, drag_per_length, drum):
+         density, span_base, drag_per_length, drum, moving, track):
     """Classical RK4 of the flat state, then projection; the reeling variant also carries (l, l-dot)
     in the last two entries and sets the last link's length, drag and inboard mass at every stage.
 
     drum = (inertia at l = 0, inertia lost per metre of l, radius, motor torque, viscous drag): when its
     first entry is > 0, l-ddot comes from the drum, I(l) l-ddot / r = r t_n + torque - drag l-dot / r,
     instead of `reel_accel` (docs/physics.md, section 9).
+
+    When `moving`, the anchor rides a base: `track` rows 0, 1, 2 are its (position, velocity) at the
+    stage times t, t + dt/2, t + dt (base_motion.anchor_track), set into a copy of the scalars at each
+    stage (docs/physics.md, section 10).
     """
     size = y0.shape[0]
     n = (size - 18) // 6
@@ -303,7 +307,14 @@ def _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, r
     y1 = y0.copy()
     known_accel = reel_accel
     compliance = 0.0
+    if moving:
+        scal = scal.copy()
     for stage in range(4):
+        if moving:
+            row = 0 if stage == 0 else (1 if stage < 3 else 2)
+            for a in range(3):
+                scal[F.ANCHOR_X + a] = track[row, a]
+                scal[F.ANCHOR_VX + a] = track[row, 3 + a]
         if reeling:
             length = stage_y[size - 2]
             links[n - 1, F.LINK_LENGTH] = length
@@ -334,7 +345,15 @@ def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gea
     Returns the new flat state, a status code and the index it concerns.
     """
     return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, False, 0.0, 0.0,
-                0.0, 0.0, np.zeros(5))
+                0.0, 0.0, np.zeros(5), False, np.zeros((3, 6)))
+
+
+@njit(cache=True)
+def rk4_step_moving(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, track):
+    """rk4_step with the anchor on a moving base: `track` (3, 6) is its position and velocity at the
+    stage times t, t + dt/2, t + dt (vehicle_model.base_motion.anchor_track)."""
+    return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, False, 0.0, 0.0,
+                0.0, 0.0, np.zeros(5), True, track)
 
 
 @njit(cache=True)
@@ -346,7 +365,15 @@ def rk4_step_reeling(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_
     returns as rk4_step.
     """
     return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, True, reel_accel,
-                density, span_base, drag_per_length, drum)
+                density, span_base, drag_per_length, drum, False, np.zeros((3, 6)))
+
+
+@njit(cache=True)
+def rk4_step_reeling_moving(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
+                            reel_accel, density, span_base, drag_per_length, drum, track):
+    """rk4_step_reeling with the drum on a moving base (`track` as in rk4_step_moving)."""
+    return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, True, reel_accel,
+                density, span_base, drag_per_length, drum, True, track)
 
 
 @njit(cache=True, inline="always")

@@ -33,7 +33,10 @@ ANCHOR_DAMPING = 16
 ANCHOR_LENGTH = 17
 TETHER_MODEL = 18  # 0 geometric, 1 paper
 PAPER_EPSILON = 19
-N_SCALARS = 20
+ANCHOR_VX = 20  # the anchor's velocity (m/s, NED): 0 on a fixed base, the base's on a moving one
+ANCHOR_VY = 21
+ANCHOR_VZ = 22
+N_SCALARS = 23
 
 # Columns of the per-link table: one row per link i (1..n), describing link i and node i.
 LINK_MASS = 0  # kg, node i
@@ -132,7 +135,9 @@ def node_ground_contact(pos, vel, node_mass, k_per_kg, c_per_kg, mu, v_eps, forc
 def anchor_force(pos, vel, scal, force):
     """The last node tied to the anchor point by an elastic segment that pulls only when stretched.
 
-    Returns the segment's tension (N), the magnitude of the force on the anchor.
+    The anchor may move (a truck, a ship): its damper acts on the rate of stretch, the last node's
+    velocity relative to the anchor's (docs/physics.md, section 10). Returns the segment's tension (N),
+    the magnitude of the force on the anchor.
     """
     last = pos.shape[0] - 1
     dx = pos[last, 0] - scal[ANCHOR_X]
@@ -143,7 +148,8 @@ def anchor_force(pos, vel, scal, force):
     if stretch <= 0.0 or dist == 0.0:
         return 0.0
     ux, uy, uz = dx / dist, dy / dist, dz / dist
-    rate = ux * vel[last, 0] + uy * vel[last, 1] + uz * vel[last, 2]
+    rate = ux * (vel[last, 0] - scal[ANCHOR_VX]) + uy * (vel[last, 1] - scal[ANCHOR_VY]) \
+        + uz * (vel[last, 2] - scal[ANCHOR_VZ])
     tension = scal[ANCHOR_STIFFNESS] * stretch + scal[ANCHOR_DAMPING] * rate
     if tension <= 0.0:
         return 0.0

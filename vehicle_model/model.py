@@ -8,6 +8,7 @@ import numpy as np
 
 from vehicle_model import dynamics
 from vehicle_model import forces as F
+from vehicle_model.base_motion import anchor_track
 from vehicle_model.joints import geometric_joint_energy, paper_joint_energy
 from vehicle_model.params import Environment, TetherParams, VehicleParams
 from vehicle_model.state import State
@@ -91,6 +92,27 @@ class TetheredMulticopter:
         s[F.PAPER_EPSILON] = t.paper_epsilon
         return s
 
+    def anchor_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The anchor's position (m) and velocity (m/s), NED, at time t: on its base, or fixed."""
+        if self.tether.moving_base:
+            sample = self.tether.base.sample(t)
+            return sample.position, sample.velocity
+        return np.array(self.tether.anchor, dtype=float), np.zeros(3)
+
+    def scalars_at(self, t: float) -> np.ndarray:
+        """The kernels' scalar vector with the anchor where its base has it at time t."""
+        if not self.tether.moving_base:
+            return self._scalars
+        scal = self._scalars.copy()
+        position, velocity = self.anchor_at(t)
+        scal[F.ANCHOR_X:F.ANCHOR_Z + 1] = position
+        scal[F.ANCHOR_VX:F.ANCHOR_VZ + 1] = velocity
+        return scal
+
+    def anchor_track(self, t: float, dt: float) -> np.ndarray | None:
+        """The anchor at the RK4 stage times of a step from t (base_motion.anchor_track); None if fixed."""
+        return anchor_track(self.tether.base, t, dt) if self.tether.moving_base else None
+
     def wind_at(self, t: float) -> np.ndarray:
         """Wind velocity (NED, m/s) at time t."""
         return self._steady_wind if self._steady_wind is not None else self.environment.wind.velocity(t)
@@ -112,9 +134,14 @@ class TetheredMulticopter:
             raise ValueError(f"state has {s.links} links, the model {self.links}")
         if s.reeling:
             raise ValueError("a reeling state (last link of varying length) steps with ReelingTether.step")
-        y, status, index = dynamics.rk4_step(
-            s.flat, float(dt), float(thrust), moment, wind, self._links,
-            self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
+        if self.tether.moving_base:  # the anchor follows its base at every stage
+            y, status, index = dynamics.rk4_step_moving(
+                s.flat, float(dt), float(thrust), moment, wind, self._links, self.node_mass, self._scalars,
+                self._J, self._J_inv, self._gear, anchor_track(self.tether.base, s.time, float(dt)))
+        else:
+            y, status, index = dynamics.rk4_step(
+                s.flat, float(dt), float(thrust), moment, wind, self._links,
+                self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
         time = s.time + dt
         if status != dynamics.OK:
             raise diverged(status, index, time)
@@ -136,7 +163,7 @@ class TetheredMulticopter:
         _, anchor_tension = dynamics.rates(
             s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
             float(thrust), np.zeros(3) if moment is None else np.asarray(moment, dtype=float),
-            self.wind_at(s.time), self._links, self.node_mass, self._scalars, self._J, self._J_inv,
+            self.wind_at(s.time), self._links, self.node_mass, self.scalars_at(s.time), self._J, self._J_inv,
             self._gear, self._work, accel, d_omega, d_w, tension, s.reeling, s.reel_rate,
             float(reel_acceleration), float(density), float(drum_compliance))
         shear = self._work[4].copy()
@@ -160,8 +187,15 @@ class TetheredMulticopter:
         out = np.zeros((self.links + 1, 3))
         if self.tether.anchor is None or self.links == 0:
             return np.zeros(3)
-        F.anchor_force(self.node_positions(s), self.node_velocities(s), self._scalars, out)
+        F.anchor_force(self.node_positions(s), self.node_velocities(s), self.scalars_at(s.time), out)
         return out[-1].copy()
+
+    def base_power(self, s: State) -> float:
+        """Work rate of the moving base on the tether (W): the anchor's force on the last node dotted
+        with the anchor's velocity (docs/physics.md, section 10); 0 on a fixed base."""
+        if not self.tether.moving_base or self.links == 0:
+            return 0.0
+        return float(self.anchor_force(s) @ self.anchor_at(s.time)[1])
 
     # ----------------------------------------------------------------- kinematics and energy
     def node_positions(self, s: State) -> np.ndarray:
@@ -193,7 +227,8 @@ class TetheredMulticopter:
             springs = geometric_joint_energy(s.attitude, s.link_directions, stiffness)
         else:
             springs = paper_joint_energy(s.link_directions, stiffness, self.tether.paper_epsilon)
-        anchor = F.anchor_energy(pos, self.tether.anchor, self.tether.anchor_stiffness,
+        anchor_point = self.anchor_at(s.time)[0] if self.tether.anchor is not None else None
+        anchor = F.anchor_energy(pos, anchor_point, self.tether.anchor_stiffness,
                                  self.tether.anchor_length)
         return kinetic + gravity + springs + anchor + self.contact_energy(s)
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vehicle_model.base_motion import BaseMotion, FixedBase, Ship, Truck, UniformBase
 from vehicle_model.wind import Wind
 
 TETHER_MODELS = ("geometric", "paper")
@@ -125,6 +126,9 @@ class TetherParams:
     anchor_damping: float = 5.0  # N s/m, axial
     anchor_length: float = 0.0  # m, rest length: the segment pulls only when stretched beyond it
     ground_friction: float = 0.5  # Coulomb friction coefficient of a node lying on the ground
+    # Optional moving base (vehicle_model.base_motion): the anchor rides it, `anchor` is then its
+    # position at t = 0 (filled in when None). None or FixedBase: the anchor stays at `anchor`.
+    base: BaseMotion | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.links, bool) or int(self.links) != self.links or self.links < 0:
@@ -143,10 +147,25 @@ class TetherParams:
         _positive("TetherParams.paper_epsilon", self.paper_epsilon)
         if self.model not in TETHER_MODELS:
             raise ValueError(f"TetherParams.model must be one of {TETHER_MODELS}, got {self.model!r}")
+        if self.base is not None and not isinstance(self.base, FixedBase):
+            if not isinstance(self.base, (UniformBase, Truck, Ship)):
+                raise ValueError(f"TetherParams.base must be a base_motion FixedBase, UniformBase, Truck or "
+                                 f"Ship, got {self.base!r}")
+            start = self.base.sample(0.0).position
+            if self.anchor is None:
+                object.__setattr__(self, "anchor", start)
+            elif not np.allclose(np.asarray(self.anchor, dtype=float), start, rtol=0.0, atol=1e-9):
+                raise ValueError(f"TetherParams.anchor {np.asarray(self.anchor).tolist()} is not where the "
+                                 f"base puts it at t = 0, {start.tolist()}: leave it None with a moving base")
         if self.anchor is not None:
             if n == 0:
                 raise ValueError("TetherParams.anchor needs at least one link")
             object.__setattr__(self, "anchor", _vector("TetherParams.anchor", self.anchor, (3,)))
+
+    @property
+    def moving_base(self) -> bool:
+        """True when the anchor rides a moving base (not None, not FixedBase)."""
+        return self.base is not None and not isinstance(self.base, FixedBase)
 
     @property
     def length(self) -> float:

@@ -210,8 +210,9 @@ class ReelingTether:
         accel, d_omega, d_w, tension = np.empty((n + 1, 3)), np.empty(3), np.empty((n, 3)), np.empty(n)
         dynamics.rates(s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
                        float(thrust), np.zeros(3) if moment is None else np.asarray(moment, dtype=float),
-                       m.wind_at(s.time), links, mass, m._scalars, m._J, m._J_inv, m._gear, m._work, accel,
-                       d_omega, d_w, tension, True, s.reel_rate, known, self.reel.linear_density, compliance)
+                       m.wind_at(s.time), links, mass, m.scalars_at(s.time), m._J, m._J_inv, m._gear,
+                       m._work, accel, d_omega, d_w, tension, True, s.reel_rate, known,
+                       self.reel.linear_density, compliance)
         return float(tension[-1])
 
     # ----------------------------------------------------------------- dynamics
@@ -232,10 +233,14 @@ class ReelingTether:
                              f"reel_acceleration={reel_acceleration!r}")
         n = s.links
         m = self.model(n)
-        y, status, index = dynamics.rk4_step_reeling(
-            s.flat, float(dt), float(thrust), moment, m.wind_at(s.time + 0.5 * dt), m._links, m.node_mass,
-            m._scalars, m._J, m._J_inv, m._gear, float(reel_acceleration), self.reel.linear_density,
-            self.span_base(n), self._drag_per_length, _NO_DRUM if drum is None else drum)
+        args = (s.flat, float(dt), float(thrust), moment, m.wind_at(s.time + 0.5 * dt), m._links, m.node_mass,
+                m._scalars, m._J, m._J_inv, m._gear, float(reel_acceleration), self.reel.linear_density,
+                self.span_base(n), self._drag_per_length, _NO_DRUM if drum is None else drum)
+        track = m.anchor_track(s.time, float(dt))  # the drum on a moving base (base_motion)
+        if track is None:
+            y, status, index = dynamics.rk4_step_reeling(*args)
+        else:
+            y, status, index = dynamics.rk4_step_reeling_moving(*args, track)
         time = s.time + dt
         if status != dynamics.OK:
             raise diverged(status, index, time)

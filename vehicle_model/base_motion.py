@@ -1,0 +1,401 @@
+"""Prescribed motions of the base the tether is anchored to: fixed ground, a truck, a ship at sea.
+
+Each motion is a pure function of time (like vehicle_model.wind): its parameters and seed fix it, it has
+no hidden state, and position, velocity and acceleration are the analytic derivatives of one another.
+The winch (the anchor) sits at a lever arm on the base, so it moves with the base's translation plus
+its rotation times that arm. docs/physics.md, section 10, describes the motions, the sea spectrum, how
+the anchor force couples them to the tether and the energy balance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+GRAVITY = 9.80665  # m/s^2, standard gravity for the deep-water dispersion relation
+
+
+def _finite(name: str, value: float, low: float | None = None, strict: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if low is not None and (value <= low if strict else value < low):
+        raise ValueError(f"{name} must be {'>' if strict else '>='} {low:g}, got {value!r}")
+    return float(value)
+
+
+def _vec3(name: str, value: object) -> np.ndarray:
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite 3-vector, got {value!r}") from None
+    if array.shape != (3,) or not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be a finite 3-vector, got {value!r}")
+    return array
+
+
+@dataclass(frozen=True)
+class BaseSample:
+    """The anchor point and the base's attitude at one instant.
+
+    position, velocity, acceleration: the anchor (winch) point in NED (m, m/s, m/s^2).
+    attitude: roll, pitch, heading of the base (rad, Z-Y-X Euler angles, FRD body to NED).
+    attitude_rate: their time derivatives (rad/s).
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    attitude: np.ndarray
+    attitude_rate: np.ndarray
+
+
+# ------------------------------------------------------------------ rigid-body lever arm
+def _axis_rotation(axis: int, angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    if axis == 0:
+        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    if axis == 1:
+        return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+_GENERATORS = (np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+               np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]),
+               np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+
+
+def rotation_and_derivatives(euler: np.ndarray, rate: np.ndarray, accel: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """R = Rz(heading) Ry(pitch) Rx(roll) and its first and second time derivatives.
+
+    Each factor A(angle) has A' = angle' A K and A'' = angle'' A K + angle'^2 A K^2 (K its generator);
+    the product rule does the rest.
+    """
+    factors = []
+    for axis in (2, 1, 0):  # Z, Y, X: the order of the product
+        a = _axis_rotation(axis, float(euler[axis]))
+        k = _GENERATORS[axis]
+        d1 = rate[axis] * a @ k
+        d2 = accel[axis] * a @ k + rate[axis] ** 2 * a @ k @ k
+        factors.append((a, d1, d2))
+    (z, z1, z2), (y, y1, y2), (x, x1, x2) = factors
+    rot = z @ y @ x
+    first = z1 @ y @ x + z @ y1 @ x + z @ y @ x1
+    second = (z2 @ y @ x + z @ y2 @ x + z @ y @ x2
+              + 2.0 * (z1 @ y1 @ x + z1 @ y @ x1 + z @ y1 @ x1))
+    return rot, first, second
+
+
+def _at_lever_arm(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+                  euler: np.ndarray, rate: np.ndarray, accel: np.ndarray, offset: np.ndarray) -> BaseSample:
+    """The point at `offset` (body FRD, m) on a base whose reference point and attitude move as given."""
+    rot, first, second = rotation_and_derivatives(euler, rate, accel)
+    return BaseSample(position + rot @ offset, velocity + first @ offset, acceleration + second @ offset,
+                      np.array(euler, dtype=float), np.array(rate, dtype=float))
+
+
+# ------------------------------------------------------------------ fixed and uniform
+@dataclass(frozen=True)
+class FixedBase:
+    """The anchor stays where TetherParams.anchor puts it: today's behaviour, exactly."""
+
+    def sample(self, t: float) -> BaseSample:
+        raise ValueError("FixedBase has no motion: the anchor is TetherParams.anchor")
+
+
+@dataclass(frozen=True)
+class UniformBase:
+    """A base in uniform (or uniformly accelerated) translation: p0 + v t + a t^2 / 2, no rotation.
+
+    The reference case of the Galilean and constant-acceleration checks.
+    """
+
+    start: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, NED, the anchor at t = 0
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s, NED, at t = 0
+    acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s^2, NED
+
+    def __post_init__(self) -> None:
+        for name in ("start", "velocity", "acceleration"):
+            object.__setattr__(self, name, _vec3(f"UniformBase.{name}", getattr(self, name)))
+
+    def sample(self, t: float) -> BaseSample:
+        return BaseSample(self.start + self.velocity * t + 0.5 * self.acceleration * t * t,
+                          self.velocity + self.acceleration * t, self.acceleration.copy(),
+                          np.zeros(3), np.zeros(3))
+
+
+# ------------------------------------------------------------------ truck
+def _speed_phases(speed: float, accel: float, jerk: float) -> list[tuple[float, float]]:
+    """(duration s, jerk m/s^3) of the constant-jerk phases that take a truck from rest to `speed`
+    within `accel` and `jerk` (jerk = inf: constant acceleration, steps in it allowed)."""
+    if math.isinf(jerk):
+        return [(speed / accel, math.inf)]
+    if speed >= accel * accel / jerk:  # the acceleration reaches its limit and holds it
+        rise = accel / jerk
+        return [(rise, jerk), (speed / accel - rise, 0.0), (rise, -jerk)]
+    rise = math.sqrt(speed / jerk)  # a triangle: the limit is not reached
+    return [(rise, jerk), (rise, -jerk)]
+
+
+@dataclass(frozen=True)
+class Truck:
+    """A truck starting from rest and driving a straight road or a circle at `speed`.
+
+    Its speed follows a jerk-limited S-curve (constant jerk, then constant acceleration, then constant
+    jerk down to cruise), within `max_acceleration` and `max_jerk` (inf: a constant-acceleration ramp).
+    The winch sits at `anchor_offset` (body FRD: forward, right, down of the road point). On the circle
+    the truck turns right (clockwise seen from above) when `radius` > 0, left when < 0.
+    """
+
+    speed: float = 5.0  # m/s, cruise
+    max_acceleration: float = 1.0  # m/s^2
+    max_jerk: float = 1.0  # m/s^3; math.inf for a constant-acceleration start
+    path: str = "line"  # "line" or "circle"
+    heading: float = 0.0  # rad from north, at the start
+    radius: float = 50.0  # m, circle only; sign: turn direction
+    start: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, NED, the road point at t = 0
+    start_time: float = 0.0  # s, the truck sets off
+    anchor_offset: np.ndarray = field(default_factory=lambda: np.array([-2.0, 0.0, -1.5]))  # m, FRD
+    _phases: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _finite("Truck.speed", self.speed, 0.0)
+        _finite("Truck.max_acceleration", self.max_acceleration, 0.0, strict=True)
+        if not (isinstance(self.max_jerk, (int, float)) and self.max_jerk > 0.0
+                and not math.isnan(self.max_jerk)):
+            raise ValueError(f"Truck.max_jerk must be > 0 (inf allowed), got {self.max_jerk!r}")
+        if self.path not in ("line", "circle"):
+            raise ValueError(f"Truck.path must be 'line' or 'circle', got {self.path!r}")
+        _finite("Truck.heading", self.heading)
+        _finite("Truck.start_time", self.start_time)
+        if self.path == "circle" and (_finite("Truck.radius", self.radius) == 0.0):
+            raise ValueError("Truck.radius must be non-zero on a circle")
+        object.__setattr__(self, "start", _vec3("Truck.start", self.start))
+        object.__setattr__(self, "anchor_offset", _vec3("Truck.anchor_offset", self.anchor_offset))
+        table, s, v, a = [], 0.0, 0.0, 0.0
+        for duration, jerk in _speed_phases(self.speed, self.max_acceleration, float(self.max_jerk)):
+            ramp = math.isinf(jerk)
+            table.append((duration, s, v, self.max_acceleration if ramp else a, 0.0 if ramp else jerk))
+            a0 = self.max_acceleration if ramp else a
+            j = 0.0 if ramp else jerk
+            s += v * duration + a0 * duration**2 / 2.0 + j * duration**3 / 6.0
+            v += a0 * duration + j * duration**2 / 2.0
+            a = 0.0 if ramp else a0 + j * duration
+        object.__setattr__(self, "_phases", (tuple(table), s, v))
+
+    def distance(self, t: float) -> tuple[float, float, float]:
+        """Distance along the path (m), speed (m/s) and tangential acceleration (m/s^2) at time t."""
+        tau = t - self.start_time
+        if tau <= 0.0:
+            return 0.0, 0.0, 0.0
+        table, s_end, v_end = self._phases
+        for duration, s, v, a, j in table:
+            if tau < duration:
+                return (s + v * tau + a * tau**2 / 2.0 + j * tau**3 / 6.0, v + a * tau + j * tau**2 / 2.0,
+                        a + j * tau)
+            tau -= duration
+        return s_end + v_end * tau, v_end, 0.0
+
+    def sample(self, t: float) -> BaseSample:
+        s, v, a = self.distance(t)
+        psi0 = self.heading
+        if self.path == "line":
+            tangent = np.array([math.cos(psi0), math.sin(psi0), 0.0])
+            return _at_lever_arm(self.start + s * tangent, v * tangent, a * tangent,
+                                 np.array([0.0, 0.0, psi0]), np.zeros(3), np.zeros(3), self.anchor_offset)
+        # Heading turns at curvature x speed; the road point runs on the circle of signed radius rho.
+        rho = self.radius
+        psi = psi0 + s / rho
+        tangent = np.array([math.cos(psi), math.sin(psi), 0.0])
+        normal = np.array([-math.sin(psi), math.cos(psi), 0.0])  # d(tangent)/d(psi)
+        centre = self.start + rho * np.array([-math.sin(psi0), math.cos(psi0), 0.0])
+        position = centre - rho * normal
+        velocity = v * tangent
+        acceleration = a * tangent + (v * v / rho) * normal
+        return _at_lever_arm(position, velocity, acceleration, np.array([0.0, 0.0, psi]),
+                             np.array([0.0, 0.0, v / rho]), np.array([0.0, 0.0, a / rho]),
+                             self.anchor_offset)
+
+
+# ------------------------------------------------------------------ sea state and ship
+def jonswap(omega: np.ndarray, significant_height: float, peak_period: float, gamma: float = 1.0
+            ) -> np.ndarray:
+    """Wave elevation spectrum S(omega) (m^2 s/rad), one-sided, DNV-RP-C205 (2010) sections 3.5.5.1-3.5.5.2.
+
+    Pierson-Moskowitz by Hs and Tp: S_PM = 5/16 Hs^2 wp^4 w^-5 exp(-5/4 (w/wp)^-4), wp = 2 pi / Tp;
+    JONSWAP: A_gamma S_PM gamma^exp(-0.5 ((w - wp)/(sigma wp))^2), A_gamma = 1 - 0.287 ln(gamma),
+    sigma = 0.07 below the peak, 0.09 above. gamma = 1 is Pierson-Moskowitz; the spectrum's variance
+    is Hs^2 / 16 (exactly for gamma = 1, to about 1 % for 1 <= gamma <= 7 through A_gamma).
+    """
+    w = np.asarray(omega, dtype=float)
+    wp = 2.0 * math.pi / peak_period
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        pm = np.where(w > 0.0, 5.0 / 16.0 * significant_height**2 * wp**4 * w**-5.0
+                      * np.exp(-1.25 * (w / wp) ** -4.0), 0.0)
+    if gamma == 1.0:
+        return pm
+    sigma = np.where(w <= wp, 0.07, 0.09)
+    peak = gamma ** np.exp(-0.5 * ((w - wp) / (sigma * wp)) ** 2)
+    return (1.0 - 0.287 * math.log(gamma)) * pm * peak
+
+
+@dataclass(frozen=True)
+class SeaState:
+    """A long-crested irregular sea: JONSWAP spectrum by significant wave height and peak period.
+
+    Realised as `components` sinusoids, one per equal-width frequency bin between 0.5 and 4 times the
+    peak frequency, at a frequency drawn inside its bin and a random phase (both from `seed`), with
+    amplitude sqrt(2 S(w) dw). Waves travel toward `direction` (rad from north).
+    """
+
+    significant_height: float = 2.0  # m, Hs
+    peak_period: float = 8.0  # s, Tp
+    gamma: float = 1.0  # JONSWAP peak enhancement; 1 = Pierson-Moskowitz, 3.3 = North Sea mean
+    direction: float = 0.0  # rad from north, where the waves go
+    seed: int = 0
+    components: int = 64
+    _table: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _finite("SeaState.significant_height", self.significant_height, 0.0)
+        _finite("SeaState.peak_period", self.peak_period, 0.0, strict=True)
+        _finite("SeaState.gamma", self.gamma, 1.0)
+        _finite("SeaState.direction", self.direction)
+        if isinstance(self.components, bool) or not isinstance(self.components, int) or self.components < 1:
+            raise ValueError(f"SeaState.components must be an integer >= 1, got {self.components!r}")
+        rng = np.random.default_rng(self.seed)
+        wp = 2.0 * math.pi / self.peak_period
+        edges = np.linspace(0.5 * wp, 4.0 * wp, self.components + 1)
+        width = np.diff(edges)
+        omega = edges[:-1] + width * rng.uniform(0.0, 1.0, self.components)
+        spectrum = jonswap(omega, self.significant_height, self.peak_period, self.gamma)
+        amplitude = np.sqrt(2.0 * spectrum * width)
+        phase = rng.uniform(0.0, 2.0 * math.pi, self.components)
+        object.__setattr__(self, "_table", (omega, amplitude, phase))
+
+    @property
+    def frequencies(self) -> np.ndarray:
+        """rad/s of the components."""
+        return self._table[0].copy()
+
+    @property
+    def amplitudes(self) -> np.ndarray:
+        """m of the components."""
+        return self._table[1].copy()
+
+    def elevation(self, t: float | np.ndarray, north: float = 0.0, east: float = 0.0) -> np.ndarray:
+        """Surface elevation (m, up) at a fixed point: sum a_k cos(k x - w t + phase), deep water."""
+        omega, amplitude, phase = self._table
+        k = omega**2 / GRAVITY
+        along = north * math.cos(self.direction) + east * math.sin(self.direction)
+        t = np.asarray(t, dtype=float)
+        return np.cos(np.multiply.outer(t, -omega) + k * along + phase) @ amplitude
+
+
+SEA_STATE_4 = SeaState(significant_height=2.0, peak_period=8.8, gamma=1.0, direction=math.radians(210.0))
+"""WMO sea state 4 (moderate, Hs 1.25-2.5 m) near its upper end: Hs = 2 m, Pierson-Moskowitz with
+Tp = 8.8 s = 6.2 sqrt(Hs), a fully developed sea (DNV-RP-C205's rule for the peak enhancement gives
+gamma = 1, Pierson-Moskowitz, for Tp / sqrt(Hs) >= 5), the waves going to 210 deg (coming from 030 deg:
+30 deg off the bow of a ship heading north)."""
+
+
+def _hull_mean(u: np.ndarray) -> np.ndarray:
+    """Mean of cos(k x + phase)'s amplitude over a hull of length L: sin(u)/u with u = k L / 2."""
+    return np.sinc(u / math.pi)
+
+
+def _hull_slope(u: np.ndarray) -> np.ndarray:
+    """Least-squares slope over the hull of a wave of unit slope amplitude: 3 (sin u - u cos u) / u^3."""
+    small = np.abs(u) < 1e-3
+    safe = np.where(small, 1.0, u)
+    return np.where(small, 1.0 - u * u / 10.0, 3.0 * (np.sin(safe) - safe * np.cos(safe)) / safe**3)
+
+
+@dataclass(frozen=True)
+class Ship:
+    """A ship steaming at `speed` on `heading` through `sea`, heaving, pitching, rolling and surging.
+
+    The response amplitude operators are quasi-static and geometric: the hull follows the sea surface
+    averaged over its length and beam (heave: the mean elevation; pitch and roll: the least-squares
+    slope; surge: the mean horizontal orbital displacement), at the encounter frequency. No added mass,
+    radiation damping or roll resonance: exact for waves much longer than the ship, too large near a
+    real hull's resonance and too small for the roll of a lightly damped one (docs/physics.md, 10.3).
+    """
+
+    sea: SeaState = field(default_factory=lambda: SEA_STATE_4)
+    length: float = 40.0  # m, waterline length
+    beam: float = 8.0  # m
+    speed: float = 0.0  # m/s, forward, constant
+    heading: float = 0.0  # rad from north
+    start: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, NED, the ship's reference at t = 0
+    anchor_offset: np.ndarray = field(default_factory=lambda: np.array([-10.0, 0.0, -3.0]))  # m, FRD, deck
+    _table: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.sea, SeaState):
+            raise ValueError(f"Ship.sea must be a SeaState, got {self.sea!r}")
+        _finite("Ship.length", self.length, 0.0, strict=True)
+        _finite("Ship.beam", self.beam, 0.0, strict=True)
+        _finite("Ship.speed", self.speed)
+        _finite("Ship.heading", self.heading)
+        object.__setattr__(self, "start", _vec3("Ship.start", self.start))
+        object.__setattr__(self, "anchor_offset", _vec3("Ship.anchor_offset", self.anchor_offset))
+        omega, amplitude, phase = self.sea._table
+        k = omega**2 / GRAVITY
+        relative = self.sea.direction - self.heading  # wave direction in the ship's frame
+        kx, ky = k * math.cos(relative), k * math.sin(relative)
+        encounter = omega - kx * self.speed
+        along = _hull_mean(kx * self.length / 2.0)
+        across = _hull_mean(ky * self.beam / 2.0)
+        heave = amplitude * along * across  # m, elevation up
+        pitch = amplitude * kx * _hull_slope(kx * self.length / 2.0) * across  # rad, nose up
+        roll = -amplitude * ky * _hull_slope(ky * self.beam / 2.0) * along  # rad, starboard down
+        surge = amplitude * math.cos(relative) * along * across  # m, forward
+        object.__setattr__(self, "_table", (encounter, phase, heave, pitch, roll, surge))
+
+    def motions(self, t: float) -> dict[str, np.ndarray]:
+        """Heave (m, up), pitch, roll (rad) and surge (m) with first and second derivatives, as (3,)
+        arrays (value, rate, acceleration). The wave at the moving ship's centre is
+        cos(phase - w_e t) with w_e the encounter frequency; surge lags the elevation by a quarter period."""
+        encounter, phase, heave, pitch, roll, surge = self._table
+        arg = phase - encounter * t
+        c, s = np.cos(arg), np.sin(arg)
+        w, w2 = encounter, encounter**2
+
+        def cosine(amp: np.ndarray) -> np.ndarray:
+            return np.array([amp @ c, amp @ (w * s), -(amp @ (w2 * c))])
+
+        def sine(amp: np.ndarray) -> np.ndarray:  # -a sin(arg): the orbital displacement along the wave
+            return np.array([-(amp @ s), amp @ (w * c), amp @ (w2 * s)])
+
+        # Pitch and roll follow the slope, d/dx cos(k x + phase) = -k sin(...): a sine in time.
+        return {"heave": cosine(heave), "pitch": sine(pitch), "roll": sine(roll), "surge": sine(surge)}
+
+    def sample(self, t: float) -> BaseSample:
+        m = self.motions(t)
+        psi = self.heading
+        forward = np.array([math.cos(psi), math.sin(psi), 0.0])
+        down = np.array([0.0, 0.0, 1.0])
+        position = self.start + forward * (self.speed * t + m["surge"][0]) - down * m["heave"][0]
+        velocity = forward * (self.speed + m["surge"][1]) - down * m["heave"][1]
+        acceleration = forward * m["surge"][2] - down * m["heave"][2]
+        euler = np.array([m["roll"][0], m["pitch"][0], psi])
+        rate = np.array([m["roll"][1], m["pitch"][1], 0.0])
+        accel = np.array([m["roll"][2], m["pitch"][2], 0.0])
+        return _at_lever_arm(position, velocity, acceleration, euler, rate, accel, self.anchor_offset)
+
+
+BaseMotion = FixedBase | UniformBase | Truck | Ship
+
+
+def anchor_track(base: BaseMotion, t: float, dt: float) -> np.ndarray:
+    """The anchor's position and velocity at the RK4 stage times t, t + dt/2, t + dt: a (3, 6) array
+    of rows (north, east, down, v_north, v_east, v_down), what the compiled step reads at each stage."""
+    track = np.empty((3, 6))
+    for row, tau in enumerate((t, t + 0.5 * dt, t + dt)):
+        sample = base.sample(tau)
+        track[row, :3] = sample.position
+        track[row, 3:] = sample.velocity
+    return track
