@@ -52,47 +52,44 @@ class BaseSample:
 
 
 # ------------------------------------------------------------------ rigid-body lever arm
-def _axis_rotation(axis: int, angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    if axis == 0:
-        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-    if axis == 1:
-        return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-_GENERATORS = (np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
-               np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]),
-               np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
-
-
-def rotation_and_derivatives(euler: np.ndarray, rate: np.ndarray, accel: np.ndarray
-                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """R = Rz(heading) Ry(pitch) Rx(roll) and its first and second time derivatives.
-
-    Each factor A(angle) has A' = angle' A K and A'' = angle'' A K + angle'^2 A K^2 (K its generator);
-    the product rule does the rest.
-    """
-    factors = []
-    for axis in (2, 1, 0):  # Z, Y, X: the order of the product
-        a = _axis_rotation(axis, float(euler[axis]))
-        k = _GENERATORS[axis]
-        d1 = rate[axis] * a @ k
-        d2 = accel[axis] * a @ k + rate[axis] ** 2 * a @ k @ k
-        factors.append((a, d1, d2))
-    (z, z1, z2), (y, y1, y2), (x, x1, x2) = factors
-    rot = z @ y @ x
-    first = z1 @ y @ x + z @ y1 @ x + z @ y @ x1
-    second = (z2 @ y @ x + z @ y2 @ x + z @ y @ x2
-              + 2.0 * (z1 @ y1 @ x + z1 @ y @ x1 + z @ y1 @ x1))
-    return rot, first, second
+def _cross(a: tuple, b: tuple) -> tuple:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
 def _at_lever_arm(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
                   euler: np.ndarray, rate: np.ndarray, accel: np.ndarray, offset: np.ndarray) -> BaseSample:
-    """The point at `offset` (body FRD, m) on a base whose reference point and attitude move as given."""
-    rot, first, second = rotation_and_derivatives(euler, rate, accel)
-    return BaseSample(position + rot @ offset, velocity + first @ offset, acceleration + second @ offset,
+    """The point at `offset` (body FRD, m) on a base whose reference point and attitude move as given.
+
+    With R = Rz(heading) Ry(pitch) Rx(roll) and rho = R offset: v = p-dot + omega x rho and
+    a = p-ddot + alpha x rho + omega x (omega x rho), where omega = roll' e1'' + pitch' e2' + heading' e3
+    is the angular velocity in NED (e2' = Rz e2, e1'' = Rz Ry e1) and alpha its derivative. Scalar
+    arithmetic: this runs three times per RK4 step.
+    """
+    roll, pitch, heading = float(euler[0]), float(euler[1]), float(euler[2])
+    droll, dpitch, dheading = float(rate[0]), float(rate[1]), float(rate[2])
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(heading), math.sin(heading))
+    x, y, z = float(offset[0]), float(offset[1]), float(offset[2])
+    rho = ((cp * cy) * x + (sr * sp * cy - cr * sy) * y + (cr * sp * cy + sr * sy) * z,
+           (cp * sy) * x + (sr * sp * sy + cr * cy) * y + (cr * sp * sy - sr * cy) * z,
+           -sp * x + sr * cp * y + cr * cp * z)
+    roll_axis = (cp * cy, cp * sy, -sp)  # Rz Ry e1
+    pitch_axis = (-sy, cy, 0.0)  # Rz e2
+    omega = (droll * roll_axis[0] + dpitch * pitch_axis[0],
+             droll * roll_axis[1] + dpitch * pitch_axis[1],
+             droll * roll_axis[2] + dheading)
+    turn = (dpitch * pitch_axis[0], dpitch * pitch_axis[1], dheading)  # what turns the roll axis
+    roll_axis_rate = _cross(turn, roll_axis)
+    pitch_axis_rate = (-dheading * cy, -dheading * sy, 0.0)  # heading' e3 x Rz e2
+    ddroll, ddpitch = float(accel[0]), float(accel[1])
+    alpha = [ddroll * roll_axis[i] + droll * roll_axis_rate[i] + ddpitch * pitch_axis[i]
+             + dpitch * pitch_axis_rate[i] for i in range(3)]
+    alpha[2] += float(accel[2])
+    spin = _cross(omega, rho)
+    centripetal = _cross(omega, spin)
+    swing = _cross(alpha, rho)
+    turning = np.add(swing, centripetal)
+    return BaseSample(position + rho, velocity + spin, acceleration + turning,
                       np.array(euler, dtype=float), np.array(rate, dtype=float))
 
 
@@ -353,38 +350,39 @@ class Ship:
         pitch = amplitude * kx * _hull_slope(kx * self.length / 2.0) * across  # rad, nose up
         roll = -amplitude * ky * _hull_slope(ky * self.beam / 2.0) * along  # rad, starboard down
         surge = amplitude * math.cos(relative) * along * across  # m, forward
-        object.__setattr__(self, "_table", (encounter, phase, heave, pitch, roll, surge))
+        # One matrix maps (cos(arg), sin(arg)) to every motion's value, rate and acceleration: rows
+        # (heave, pitch, roll, surge) x (value, rate, acceleration). Heave is a cosine of arg; pitch and
+        # roll follow the slope, d/dx cos(k x + phase) = -k sin(...), and surge the orbital displacement
+        # -a sin(...): sines.
+        w, w2, zero = encounter, encounter**2, np.zeros_like(encounter)
+        rows = [np.concatenate([heave, zero]), np.concatenate([zero, heave * w]),
+                np.concatenate([-heave * w2, zero])]
+        for amp in (pitch, roll, surge):
+            rows += [np.concatenate([zero, -amp]), np.concatenate([amp * w, zero]),
+                     np.concatenate([zero, amp * w2])]
+        object.__setattr__(self, "_table", (encounter, phase, np.array(rows)))
 
     def motions(self, t: float) -> dict[str, np.ndarray]:
-        """Heave (m, up), pitch, roll (rad) and surge (m) with first and second derivatives, as (3,)
-        arrays (value, rate, acceleration). The wave at the moving ship's centre is
-        cos(phase - w_e t) with w_e the encounter frequency; surge lags the elevation by a quarter period."""
-        encounter, phase, heave, pitch, roll, surge = self._table
+        """Heave (m, up), pitch, roll (rad) and surge (m), each as (value, rate, acceleration): the wave at
+        the moving ship's centre is cos(phase - w_e t), w_e the encounter frequency."""
+        encounter, phase, matrix = self._table
         arg = phase - encounter * t
-        c, s = np.cos(arg), np.sin(arg)
-        w, w2 = encounter, encounter**2
-
-        def cosine(amp: np.ndarray) -> np.ndarray:
-            return np.array([amp @ c, amp @ (w * s), -(amp @ (w2 * c))])
-
-        def sine(amp: np.ndarray) -> np.ndarray:  # -a sin(arg): the orbital displacement along the wave
-            return np.array([-(amp @ s), amp @ (w * c), amp @ (w2 * s)])
-
-        # Pitch and roll follow the slope, d/dx cos(k x + phase) = -k sin(...): a sine in time.
-        return {"heave": cosine(heave), "pitch": sine(pitch), "roll": sine(roll), "surge": sine(surge)}
+        values = matrix @ np.concatenate([np.cos(arg), np.sin(arg)])
+        return {"heave": values[0:3], "pitch": values[3:6], "roll": values[6:9], "surge": values[9:12]}
 
     def sample(self, t: float) -> BaseSample:
-        m = self.motions(t)
-        psi = self.heading
-        forward = np.array([math.cos(psi), math.sin(psi), 0.0])
-        down = np.array([0.0, 0.0, 1.0])
-        position = self.start + forward * (self.speed * t + m["surge"][0]) - down * m["heave"][0]
-        velocity = forward * (self.speed + m["surge"][1]) - down * m["heave"][1]
-        acceleration = forward * m["surge"][2] - down * m["heave"][2]
-        euler = np.array([m["roll"][0], m["pitch"][0], psi])
-        rate = np.array([m["roll"][1], m["pitch"][1], 0.0])
-        accel = np.array([m["roll"][2], m["pitch"][2], 0.0])
-        return _at_lever_arm(position, velocity, acceleration, euler, rate, accel, self.anchor_offset)
+        encounter, phase, matrix = self._table
+        arg = phase - encounter * t
+        heave, heave_rate, heave_accel, pitch, pitch_rate, pitch_accel, roll, roll_rate, roll_accel, \
+            surge, surge_rate, surge_accel = (matrix @ np.concatenate([np.cos(arg), np.sin(arg)])).tolist()
+        cy, sy = math.cos(self.heading), math.sin(self.heading)
+        along, speed = self.speed * t + surge, self.speed + surge_rate
+        start = self.start
+        position = np.array([start[0] + cy * along, start[1] + sy * along, start[2] - heave])
+        velocity = np.array([cy * speed, sy * speed, -heave_rate])
+        acceleration = np.array([cy * surge_accel, sy * surge_accel, -heave_accel])
+        return _at_lever_arm(position, velocity, acceleration, (roll, pitch, self.heading),
+                             (roll_rate, pitch_rate, 0.0), (roll_accel, pitch_accel, 0.0), self.anchor_offset)
 
 
 BaseMotion = FixedBase | UniformBase | Truck | Ship

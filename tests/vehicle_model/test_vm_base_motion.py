@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from scipy import integrate, signal
 
-from vehicle_model.base_motion import SEA_STATE_4, SeaState, Ship, Truck, UniformBase, jonswap
+from vehicle_model.base_motion import SEA_STATE_4, SeaState, Ship, Truck, UniformBase, _at_lever_arm, jonswap
+from vehicle_model.model import rotation_from_euler
 
 # Central-difference weights of the first derivative at offsets 1..4 (order h^8).
 _WEIGHTS = np.array([4.0 / 5.0, -1.0 / 5.0, 4.0 / 105.0, -1.0 / 280.0])
@@ -101,6 +102,36 @@ def test_truck_on_a_circle_closes_the_loop_with_centripetal_acceleration() -> No
     centre = np.array([0.0, 25.0, 0.0])
     assert float(np.linalg.norm(first.position - centre)) == pytest.approx(25.0, rel=1e-12)
     assert first.attitude[2] == pytest.approx(s_after_ramp / 25.0)  # heading turned by the arc
+
+
+def _product_rule(euler, rate, accel, offset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Second formulation: R = Rz Ry Rx differentiated factor by factor, A' = angle' A K,
+    A'' = angle'' A K + angle'^2 A K^2 (K the generator), then R d, R' d, R'' d."""
+    generators = [np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0]]), np.array([[0, 0, 1], [0, 0, 0], [-1, 0, 0]]),
+                  np.array([[0, -1, 0], [1, 0, 0], [0, 0, 0]])]
+    factors = []
+    for axis in (2, 1, 0):
+        angles = np.zeros(3)
+        angles[axis] = euler[axis]
+        a = rotation_from_euler(*angles)
+        k = generators[axis]
+        factors.append((a, rate[axis] * a @ k, accel[axis] * a @ k + rate[axis] ** 2 * a @ k @ k))
+    (z, z1, z2), (y, y1, y2), (x, x1, x2) = factors
+    first = z1 @ y @ x + z @ y1 @ x + z @ y @ x1
+    second = z2 @ y @ x + z @ y2 @ x + z @ y @ x2 + 2 * (z1 @ y1 @ x + z1 @ y @ x1 + z @ y1 @ x1)
+    return z @ y @ x @ offset, first @ offset, second @ offset
+
+
+def test_lever_arm_kinematics_agree_with_the_product_rule_on_the_rotation_matrix() -> None:
+    rng = np.random.default_rng(11)
+    zero = np.zeros(3)
+    for _ in range(20):
+        euler, rate, accel, offset = (rng.normal(size=3) for _ in range(4))
+        sample = _at_lever_arm(zero, zero, zero, euler, rate, accel, offset)
+        expected = _product_rule(euler, rate, accel, offset)
+        assert np.allclose(sample.position, expected[0], atol=1e-13)
+        assert np.allclose(sample.velocity, expected[1], atol=1e-13)
+        assert np.allclose(sample.acceleration, expected[2], atol=1e-12)
 
 
 def test_ship_motions_are_consistent_at_the_deck_offset() -> None:
