@@ -84,6 +84,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=VALUE",
         help="set one parameter at start (repeatable; applied after --params)",
     )
+    ap.add_argument(
+        "--sysid",
+        type=int,
+        metavar="N",
+        help="MAVLink system id (sets MAV_SYS_ID; PX4 SITL instance i is i+1; default 1)",
+    )
     ap.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return ap
 
@@ -120,9 +126,10 @@ class Autopilot:
 
     def __init__(self, args: argparse.Namespace, params: ParamTable) -> None:
         self.stack = FlightStack(params)
-        self.hil = HilLink(*args.sim)
-        self.gcs_link = UdpLink("gcs", (args.bind, args.gcs_port), args.gcs_remote)
-        self.api_link = UdpLink("api", (args.bind, args.api_port), args.api_remote)
+        system_id = params.get_int("MAV_SYS_ID")
+        self.hil = HilLink(*args.sim, system_id=system_id)
+        self.gcs_link = UdpLink("gcs", (args.bind, args.gcs_port), args.gcs_remote, system_id=system_id)
+        self.api_link = UdpLink("api", (args.bind, args.api_port), args.api_remote, system_id=system_id)
         self.gcs = MavlinkGcs(self.stack, self.gcs_link, self.api_link)
         self.selector = selectors.DefaultSelector()
         for ls in self.gcs.links:
@@ -172,7 +179,8 @@ class Autopilot:
 
     def run(self) -> int:
         log.info(
-            "GCS link on UDP %d -> %s:%d, API link on UDP %d -> %s:%d, simulator %s:%d",
+            "system %d: GCS link on UDP %d -> %s:%d, API link on UDP %d -> %s:%d, simulator %s:%d",
+            self.gcs_link.mav.srcSystem,
             self.gcs_link.local_port,
             *self.gcs_link.remote,
             self.api_link.local_port,
@@ -212,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
-        params = load_params(args.params, args.param)
+        sysid = [f"MAV_SYS_ID={args.sysid}"] if args.sysid is not None else []
+        params = load_params(args.params, args.param + sysid)
     except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
         print(f"tethersim autopilot: {exc}", file=sys.stderr)
         return 2

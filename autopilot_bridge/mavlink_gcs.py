@@ -274,9 +274,10 @@ class MavlinkGcs:
 
     def handle(self, ls: LinkState, msg, address: tuple[str, int]) -> None:
         kind = msg.get_type()
-        if msg.get_srcSystem() == SYSTEM_ID and msg.get_srcComponent() == COMPONENT_ID:
+        system_id = self._mav().srcSystem  # MAV_SYS_ID, fixed when the links were opened
+        if msg.get_srcSystem() == system_id and msg.get_srcComponent() == COMPONENT_ID:
             return  # our own echo
-        if getattr(msg, "target_system", 0) not in (0, SYSTEM_ID):
+        if getattr(msg, "target_system", 0) not in (0, system_id):
             return
         if getattr(msg, "target_component", 0) not in (0, COMPONENT_ID):
             return  # addressed to another component of this system (a camera, a gimbal)

@@ -121,6 +121,8 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("EKF2_GPS_V_NOISE", 0.3, 0.01, 5.0, "m/s", "GPS velocity noise floor"),
     _f("EKF2_BARO_NOISE", 0.5, 0.01, 15.0, "m", "barometric altitude noise"),
     _f("EST_GPS_TIMEOUT", 1.0, 0.1, 10.0, "s", "GPS silence after which the position estimate is unhealthy"),
+    # MAVLink identity (read at start, as PX4 reads it at boot: a change applies at the next start).
+    _i("MAV_SYS_ID", 1, 1, 250, "MAVLink system id of this vehicle (several vehicles: 1, 2, ...)"),
     # Commander: arming, landing, failsafes.
     _f("COM_DISARM_LAND", 2.0, 0.0, 20.0, "s", "disarm this long after landing (0: never)"),
     _f("COM_DISARM_PRFLT", 10.0, 0.0, 60.0, "s", "disarm if armed on the ground this long without takeoff"),

@@ -109,14 +109,17 @@ class DirectWorld:
             self.rotors.set_health(command.motor - 1, command.factor)
         elif isinstance(command, faults.WindChange):
             self.wind = Wind(
-                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence
+                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence,
+                origin=self.wind.origin,
             )
             self.model = world.with_wind(self.model, self.wind)
         elif isinstance(command, faults.WindGust):
             gust = Gust(
                 start=self.state.time, duration=command.duration_s, amplitude=np.array(command.amplitude)
             )
-            self.wind = Wind(mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence)
+            self.wind = Wind(
+                mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence, origin=self.wind.origin
+            )
             self.model = world.with_wind(self.model, self.wind)
         elif isinstance(command, faults.TetherSnag):
             if not self.attached or self.model.links == 0:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot_bridge.topics import NavState
+from scenarios import fleet
 from scenarios.processes import die_with_parent
 
 STOP_TIMEOUT_S = 5.0
@@ -93,63 +94,77 @@ def build_parser() -> argparse.ArgumentParser:
         "--duration", type=float, default=0.0, help="stop everything after this many wall seconds"
     )
     ap.add_argument("--status-interval", type=float, default=0.5, help="seconds between status updates")
+    ap.add_argument(
+        "--vehicles",
+        type=int,
+        default=1,
+        help="number of tethered vehicles, numbered as PX4 SITL instances: instance i adds i to every "
+        "port above (but --qgc-port), has system id i+1 and is drone{i+1} on Zenoh (default 1)",
+    )
+    ap.add_argument("--spacing", type=float, default=5.0, help="m between the vehicles' homes, along east")
     return ap
+
+
+def fleet_of(args: argparse.Namespace) -> list[fleet.Instance]:
+    """The vehicles `up` starts: one per PX4-style instance, from the command line's base ports."""
+    ports = fleet.BasePorts(args.sim_port, args.gcs_port, args.qgc_port, args.api_port, args.mavsdk_port)
+    return fleet.instances(args.vehicles, ports, args.spacing, args.vehicle)
+
+
+def instance_zenoh(args: argparse.Namespace, instance: fleet.Instance) -> list[str]:
+    """Instance 0 listens on the well-known endpoint; the others connect to it and listen on a free port.
+
+    Zenoh peers do not forward each other's data, but the gossip through instance 0 lets every tool
+    that connects to the well-known endpoint find and reach each server directly.
+    """
+    if instance.index == 0:
+        return ["--zenoh-listen", args.zenoh]
+    return ["--zenoh-listen", "tcp/127.0.0.1:0", "--zenoh-connect", args.zenoh]
 
 
 def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     """(name, argv) of every process `up` starts, in start order."""
     python = [sys.executable, "-m", "scenarios.cli"]
-    sim = [
-        *python,
-        "sim",
-        "--port",
-        str(args.sim_port),
-        "--speed",
-        repr(args.speed),
-        "--seed",
-        str(args.seed),
-    ]
-    sim += ["--no-zenoh"] if args.no_zenoh else ["--zenoh-listen", args.zenoh]
-    sim += ["--vehicle", args.vehicle] + (["--config", args.config] if args.config else [])
-    autopilot = [
-        *python,
-        "autopilot",
-        "--sim",
-        f"127.0.0.1:{args.sim_port}",
-        "--gcs-port",
-        str(args.gcs_port),
-        "--gcs-remote",
-        f"127.0.0.1:{args.qgc_port}",
-        "--api-port",
-        str(args.api_port),
-        "--api-remote",
-        f"127.0.0.1:{args.mavsdk_port}",
-        "--log-level",
-        "WARNING",
-    ]
-    children = [("physics server", sim), ("autopilot", autopilot)]
-    if not args.no_zenoh:
+    vehicles = fleet_of(args)
+    children: list[tuple[str, list[str]]] = []
+    for v in vehicles:
+        suffix = "" if len(vehicles) == 1 else f" {v.name}"
+        sim = [*python, "sim", "--port", str(v.sim_port), "--speed", repr(args.speed),
+               "--seed", str(args.seed)]
+        sim += ["--no-zenoh"] if args.no_zenoh else instance_zenoh(args, v)
+        sim += ["--vehicle", v.name] + (["--config", args.config] if args.config else [])
+        if v.index > 0:
+            sim += ["--home-offset", "0", repr(v.east_m), "--run-dir", f"runs/sim/{v.name}"]
+        autopilot = [
+            *python,
+            "autopilot",
+            "--sim",
+            f"127.0.0.1:{v.sim_port}",
+            "--gcs-port",
+            str(v.gcs_local_port),
+            "--gcs-remote",
+            f"127.0.0.1:{v.gcs_remote_port}",
+            "--api-port",
+            str(v.api_local_port),
+            "--api-remote",
+            f"127.0.0.1:{v.api_remote_port}",
+            "--log-level",
+            "WARNING",
+        ]
+        if len(vehicles) > 1:
+            autopilot += ["--sysid", str(v.system_id)]
+        children += [(f"physics server{suffix}", sim), (f"autopilot{suffix}", autopilot)]
+        if not args.no_zenoh:
+            mirror = [*python, "telemetry", "mirror", "--mavlink", f"udpout:127.0.0.1:{v.gcs_local_port}",
+                      "--connect", args.zenoh, "--vehicle", v.name]
+            if len(vehicles) > 1:
+                mirror += ["--system-id", str(v.system_id)]  # only this vehicle's messages, by system id
+            children.append((f"telemetry mirror{suffix}", mirror))
+    if dashboard_available(args):
         children.append(
-            (
-                "telemetry mirror",
-                [
-                    *python,
-                    "telemetry",
-                    "mirror",
-                    "--mavlink",
-                    f"udpout:127.0.0.1:{args.gcs_port}",
-                    "--connect",
-                    args.zenoh,
-                    "--vehicle",
-                    args.vehicle,
-                ],
-            )
+            ("dashboard", [*python, "dashboard", "--port", str(args.dashboard_port), "--connect",
+                           args.zenoh, "--vehicle", vehicles[0].name, "--log-level", "WARNING"])
         )
-        if dashboard_available(args):
-            children.append(
-                ("dashboard", [*python, "dashboard", "--port", str(args.dashboard_port), "--connect",
-                               args.zenoh, "--vehicle", args.vehicle, "--log-level", "WARNING"])
-            )
     return children
 
 
@@ -163,12 +178,20 @@ def dashboard_available(args: argparse.Namespace) -> bool:
 
 
 def connection_help(args: argparse.Namespace) -> str:
+    vehicles = fleet_of(args)
     lines = [
-        "tethersim is up.",
+        "tethersim is up." if len(vehicles) == 1 else f"tethersim is up: {len(vehicles)} vehicles.",
         f"  QGroundControl : UDP {args.qgc_port} (QGC's default; it listens, the vehicle sends there)",
         f"  MAVSDK         : udpin://0.0.0.0:{args.mavsdk_port}",
         f"  pymavlink      : udpin:127.0.0.1:{args.qgc_port}  or  udpout:127.0.0.1:{args.gcs_port}",
     ]
+    if len(vehicles) > 1:
+        lines[2:4] = [
+            f"  {v.name:<15}: system id {v.system_id}, MAVSDK udpin://0.0.0.0:{v.api_remote_port}, "
+            f"pymavlink udpout:127.0.0.1:{v.gcs_local_port}, simulator TCP {v.sim_port}, "
+            f"home {v.east_m:g} m east"
+            for v in vehicles
+        ]
     if not args.no_zenoh:
         lines.append(f"  Zenoh          : {args.zenoh}   (tethersim telemetry list --connect {args.zenoh})")
     if dashboard_available(args):
@@ -184,7 +207,9 @@ class Launcher:
         self.args = args
         self.children: list[tuple[str, subprocess.Popen]] = []
         self.stopping = False
-        self.status = Status()
+        self.vehicles = fleet_of(args)
+        self.statuses = {v.system_id: Status() for v in self.vehicles}  # told apart by system id
+        self.status = self.statuses[1]
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
@@ -228,10 +253,11 @@ class Launcher:
                 0,
                 mavlink.MAV_STATE_ACTIVE,
             )
-            try:
-                self.sock.sendto(beat.pack(self.mav), ("127.0.0.1", self.args.gcs_port))
-            except OSError:
-                pass
+            for v in self.vehicles:
+                try:
+                    self.sock.sendto(beat.pack(self.mav), ("127.0.0.1", v.gcs_local_port))
+                except OSError:
+                    pass
         while True:
             try:
                 data = self.sock.recv(65536)
@@ -244,8 +270,18 @@ class Launcher:
                 self.parser.robust_parsing = True
                 continue
             for msg in messages:
-                if msg.get_type() != "BAD_DATA":
-                    self.status.update(msg, wall)
+                status = self.statuses.get(msg.get_srcSystem())
+                if status is not None and msg.get_type() != "BAD_DATA":
+                    status.update(msg, wall)
+
+    def status_line(self) -> str:
+        """The first vehicle's full status; with several, each one's mode and altitude after it."""
+        line = self.status.line()
+        for v in self.vehicles[1:]:
+            other = self.statuses[v.system_id]
+            alt = format(other.altitude_m, ".1f") if math.isfinite(other.altitude_m) else "-"
+            line += f" | {v.name} {other.mode} {'ARMED' if other.armed else 'disarmed'} alt {alt}"
+        return line
 
     def run(self) -> int:
         self.start()
@@ -271,7 +307,7 @@ class Launcher:
             now = time.monotonic()
             if now >= next_status:
                 next_status = now + self.args.status_interval
-                line = self.status.line()
+                line = self.status_line()
                 print(f"\r{line}\033[K" if tty else line, end="" if tty else "\n", flush=True)
             if self.args.duration > 0 and now - started >= self.args.duration:
                 break
@@ -287,6 +323,17 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.speed < 0 or not math.isfinite(args.speed):
         print("tethersim up: --speed must be >= 0", file=sys.stderr)
+        return 2
+    if not 1 <= args.vehicles <= fleet.MAX_VEHICLES:
+        print(f"tethersim up: --vehicles must be 1..{fleet.MAX_VEHICLES}, got {args.vehicles}",
+              file=sys.stderr)
+        return 2
+    if not math.isfinite(args.spacing):
+        print("tethersim up: --spacing must be a finite number of metres", file=sys.stderr)
+        return 2
+    if args.vehicles > 1 and args.vehicle != "drone1":
+        print("tethersim up: several vehicles are named drone1..droneN; --vehicle names a single one",
+              file=sys.stderr)
         return 2
     launcher = Launcher(args)
     signal.signal(signal.SIGINT, launcher.request_stop)

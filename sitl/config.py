@@ -171,7 +171,14 @@ class WindConfig:
     gust_duration: float = _doc("s", default=2.0)
     turbulence_intensity: float = _doc("m/s RMS per axis; 0: no turbulence", default=0.0)
     turbulence_length_scale: float = _doc("m, Dryden length scale", default=50.0)
-    turbulence_reference_speed: float = _doc("m/s, converts the spatial spectrum to time", default=5.0)
+    turbulence_reference_speed: float = _doc(
+        "m/s, converts the spatial spectrum to time; the speed the frozen turbulence moves downwind",
+        default=5.0,
+    )
+    field_origin: tuple[float, float, float] = _doc(
+        "m, NED, where home lies in the turbulence field several vehicles share (tethersim up --vehicles)",
+        default=(0.0, 0.0, 0.0),
+    )
 
 
 @dataclass(frozen=True)

@@ -757,7 +757,8 @@ class SimulationServer:
             return "GPS restored"
         if isinstance(command, faults.WindChange):
             self.wind = Wind(
-                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence
+                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence,
+                origin=self.wind.origin,
             )
             self.model = world.with_wind(self.model, self.wind)
             return f"wind mean now {list(command.mean)} m/s"
@@ -765,7 +766,9 @@ class SimulationServer:
             gust = Gust(
                 start=self.state.time, duration=command.duration_s, amplitude=np.array(command.amplitude)
             )
-            self.wind = Wind(mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence)
+            self.wind = Wind(
+                mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence, origin=self.wind.origin
+            )
             self.model = world.with_wind(self.model, self.wind)
             return f"gust {list(command.amplitude)} m/s over {command.duration_s:g} s"
         if isinstance(command, faults.TetherSnag):

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from sitl import config as config_module
+from sitl import fleet
 from sitl.config import ConfigError, SimConfig
 
 log = logging.getLogger("sitl.server_main")
@@ -51,6 +52,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, help="seed of every random source (default 0)")
     parser.add_argument("--noise-free", action="store_true", help="exact sensors: no noise, bias or drift")
     parser.add_argument("--vehicle", help="vehicle name in the Zenoh keys (default drone1)")
+    parser.add_argument(
+        "--home-offset",
+        type=float,
+        nargs=2,
+        metavar=("NORTH", "EAST"),
+        help="m: this vehicle's home lies that far from the configured home, and samples the shared "
+        "turbulence there (several vehicles; tethersim up --vehicles sets it)",
+    )
     parser.add_argument(
         "--zenoh-listen",
         action="append",
@@ -122,6 +131,8 @@ def apply_arguments(config: SimConfig, args: argparse.Namespace) -> SimConfig:
         changes["vehicle_name"] = args.vehicle
     config = dataclasses.replace(config, **changes)
     config_module.validate(config, "command line")
+    if args.home_offset is not None:
+        config = fleet.place(config, *args.home_offset)
     return config
 
 

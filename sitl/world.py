@@ -79,7 +79,10 @@ def wind_model(wind: WindConfig, seed: int) -> Wind:
             reference_speed=wind.turbulence_reference_speed,
             seed=derived_seed(seed, "wind"),
         )
-    return Wind(mean=np.array(wind.mean, dtype=float), gust=gust, turbulence=turbulence)
+    return Wind(
+        mean=np.array(wind.mean, dtype=float), gust=gust, turbulence=turbulence,
+        origin=np.array(wind.field_origin, dtype=float),
+    )
 
 
 def environment(config: SimConfig, wind: Wind) -> Environment:

@@ -1,8 +1,13 @@
-"""Wind: a constant vector, an optional discrete gust and optional turbulence, all pure functions of time.
+"""Wind: a constant vector, an optional gust and optional turbulence, pure functions of time and place.
 
 Turbulence is a sum of sinusoids whose amplitudes follow the Dryden longitudinal spectrum and whose
-phases come from a seed. That keeps the wind a pure function of (parameters, t): reproducible,
-cheap, and free of hidden state, so two runs with the same seed see the same air.
+phases come from a seed. That keeps the wind a pure function of (parameters, t, position):
+reproducible, cheap, and free of hidden state, so two runs with the same seed see the same air.
+In space the turbulence is frozen and advected by the mean wind (Taylor's hypothesis): the air at
+position p and time t is the air that was at the field's origin at t - (d . p) / V, with d the mean
+wind's direction (north in calm air) and V the reference speed that already maps the spatial
+spectrum to frequency. Several vehicles sharing one field therefore feel the same gusts, later
+downwind; at the origin the field is exactly the time series of one vehicle.
 """
 
 from __future__ import annotations
@@ -76,31 +81,52 @@ class Turbulence:
         phases = rng.uniform(0.0, 2.0 * math.pi, size=(3, self.components))
         object.__setattr__(self, "_table", (omega, amplitude, phases))
 
-    def velocity(self, t: float) -> np.ndarray:
+    def velocity(self, t: float, delay: float = 0.0) -> np.ndarray:
+        """The turbulence at time t of a point the frozen pattern reaches `delay` s after the origin."""
         omega, amplitude, phases = self._table
-        return np.sin(omega[None, :] * t + phases) @ amplitude
+        return np.sin(omega[None, :] * (t - delay) + phases) @ amplitude
 
 
 @dataclass(frozen=True)
 class Wind:
-    """The air's velocity in NED (m/s): where it blows *to*, uniform in space."""
+    """The air's velocity in NED (m/s): where it blows *to*.
+
+    The mean and the gust are uniform in space; the turbulence is a frozen field advected by the mean
+    wind. `origin` is where this vehicle's NED origin (its home) lies in that shared field (m, NED):
+    vehicles of one fleet share every other parameter and differ only in it. The model samples the
+    field at its own origin (`velocity(t)`), so a vehicle sees the gusts of its home.
+    """
 
     mean: np.ndarray = field(default_factory=lambda: np.zeros(3))
     gust: Gust | None = None
     turbulence: Turbulence | None = None
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mean", _vec3("Wind.mean", self.mean))
+        object.__setattr__(self, "origin", _vec3("Wind.origin", self.origin))
 
     @property
     def is_steady(self) -> bool:
         return self.gust is None and self.turbulence is None
 
-    def velocity(self, t: float) -> np.ndarray:
-        """Wind velocity at time t (s), NED, m/s."""
+    def advection_delay(self, point: np.ndarray) -> float:
+        """Seconds the frozen turbulence takes from the field's origin to `point` (field frame, m)."""
+        if self.turbulence is None:
+            return 0.0
+        speed = max(self.turbulence.reference_speed, 1e-3)
+        horizontal = self.mean[:2]
+        norm = math.hypot(horizontal[0], horizontal[1])
+        direction = horizontal / norm if norm > 0.0 else np.array([1.0, 0.0])
+        return float(direction @ np.asarray(point, dtype=float)[:2]) / speed
+
+    def velocity(self, t: float, position: np.ndarray | None = None) -> np.ndarray:
+        """Wind velocity (NED, m/s) at time t (s) and `position` (NED m from home; default home)."""
         v = self.mean.copy()
         if self.gust is not None:
             v += self.gust.velocity(t)
         if self.turbulence is not None:
-            v += self.turbulence.velocity(t)
+            point = self.origin if position is None else self.origin + np.asarray(position, dtype=float)
+            delay = self.advection_delay(point) if np.any(point) else 0.0
+            v += self.turbulence.velocity(t, delay)
         return v
