@@ -237,9 +237,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 async def serve(args: argparse.Namespace, session: zenoh.Session) -> None:
     store = TelemetryStore()
-    key_root = f"tethersim/{args.vehicle}" if args.vehicle else "tethersim/*"
-    subscribers = [session.declare_subscriber(f"{key_root}/truth/state", store.on_sample),
-                   session.declare_subscriber(f"{key_root}/mavlink/*", store.on_sample)]
+    # Every vehicle, whatever --vehicle says: it is only the one shown first, and the page lists them all.
+    subscribers = [session.declare_subscriber("tethersim/*/truth/state", store.on_sample),
+                   session.declare_subscriber("tethersim/*/mavlink/*", store.on_sample)]
     dashboard = Dashboard(store, args.rate, args.vehicle)
     runner = web.AppRunner(build_app(dashboard), access_log=None)
     await runner.setup()

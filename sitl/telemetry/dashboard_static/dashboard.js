@@ -1,8 +1,11 @@
 "use strict";
 // The tethersim dashboard page. Frames (sitl/telemetry/dashboard_frame.py) arrive on the /ws websocket; the
 // charts keep the last WINDOW_S seconds; the 3D view shows the latest tether shape (east, north, up).
+// Only what changed is redrawn: a chart whose values did not move since it was last drawn (a landed
+// vehicle's motors, a steady mode) waits, and only slides its time axis every SLIDE_MS.
 
 const WINDOW_S = 60;
+const SLIDE_MS = 1000;
 const at = (v, i) => (Array.isArray(v) ? v[i] : null);
 const fixed = (v, digits) => (typeof v === "number" && isFinite(v) ? v.toFixed(digits) : "–");
 
@@ -31,12 +34,30 @@ const CHARTS = [
   {id: "rtf", title: "real-time factor (sim s / wall s)", traces: () => [["real-time factor", f => f.rtf]]},
 ];
 
-const state = {frames: 0, last: null, vehicle: null, socket: null, drawPending: false, buffers: {}, trail: []};
-window.tethersimDashboard = state;  // for tests and the curious
+// For tests and the curious: passes (draw calls, one per animation frame with news), and per chart
+// (and "view3d") how often it was redrawn because its values changed and because its time axis slid.
+const state = {frames: 0, last: null, vehicle: null, socket: null, drawPending: false, buffers: {}, trail: [],
+               passes: 0, draws: {}, drawn3d: null};
+
+function count(id, reason) {
+  const c = state.draws[id] = state.draws[id] || {changed: 0, slid: 0};
+  c[reason] += 1;
+}
+window.tethersimDashboard = state;
 
 function resetBuffers() {
   state.buffers = {};
   state.trail = [];
+  state.drawn3d = null;
+}
+
+// A value moved when it appeared, disappeared or changed beyond what the charts can show.
+function moved(before, after) {
+  if (before === undefined) return true;
+  if (typeof before === "number" && typeof after === "number") {
+    return Math.abs(after - before) > 1e-4 * Math.max(1, Math.abs(before));
+  }
+  return before !== after;
 }
 
 function addFrame(f) {
@@ -46,10 +67,16 @@ function addFrame(f) {
     const signature = traces.map(t => t[0]).join("|");
     let b = state.buffers[chart.id];
     if (!b || (b.signature !== signature && traces.length > 0)) {
-      b = state.buffers[chart.id] = {signature, traces, x: [], ys: traces.map(() => [])};
+      b = state.buffers[chart.id] = {signature, traces, x: [], ys: traces.map(() => []), changed: true,
+                                     drawnAt: -Infinity};
     }
     b.x.push(x);
-    b.traces.forEach((t, i) => b.ys[i].push(t[1](f) ?? null));
+    b.traces.forEach((t, i) => {
+      const value = t[1](f) ?? null;
+      const y = b.ys[i];
+      if (moved(y.length ? y[y.length - 1] : undefined, value)) b.changed = true;
+      y.push(value);
+    });
     const cutoff = x - WINDOW_S * 1000;
     let drop = 0;
     while (drop < b.x.length && b.x[drop] < cutoff) drop++;
@@ -61,8 +88,8 @@ function addFrame(f) {
 
 function setText(id, text, cls) {
   const el = document.getElementById(id);
-  el.textContent = text;
-  if (cls !== undefined) el.className = cls;
+  if (el.textContent !== text) el.textContent = text;
+  if (cls !== undefined && el.className !== cls) el.className = cls;
 }
 
 function showValues(f) {
@@ -151,21 +178,37 @@ function draw3d(f) {
   });
 }
 
+// What the 3D view shows, to the millimetre: it is redrawn when this changes (or its track slides).
+function shape3d(f) {
+  const mm = v => (Array.isArray(v) ? v.map(x => Math.round(x * 1000)) : null);
+  return JSON.stringify([(f.nodes || []).map(mm), mm(f.position), mm(f.forward), mm(f.anchor)]);
+}
+
 function draw() {
   state.drawPending = false;
   const f = state.last;
   if (!f) return;
   const now = f.t * 1000;
+  state.passes += 1;
   for (const chart of CHARTS) {
     const b = state.buffers[chart.id];
-    if (!b) continue;
+    if (!b || (!b.changed && now - b.drawnAt < SLIDE_MS)) continue;
+    count(chart.id, b.changed ? "changed" : "slid");
+    b.changed = false;
+    b.drawnAt = now;
     const data = b.traces.map((t, i) => ({
       type: "scatter", mode: "lines", name: t[0], x: b.x, y: b.ys[i], yaxis: t[3] || "y",
       line: {dash: t[2] || "solid", width: 1.5, shape: chart.id === "mode" ? "hv" : "linear"},
     }));
     Plotly.react(`chart-${chart.id}`, data, chartLayout(chart, now), {displayModeBar: false});
   }
-  draw3d(f);
+  const shape = shape3d(f);
+  const changed = state.drawn3d === null || shape !== state.drawn3d.shape;
+  if (changed || now - state.drawn3d.at >= SLIDE_MS) {
+    count("view3d", changed ? "changed" : "slid");
+    state.drawn3d = {shape, at: now};
+    draw3d(f);
+  }
 }
 
 function scheduleDraw() {
@@ -182,6 +225,9 @@ function onMessage(event) {
     state.vehicle = message.vehicle;
     for (const f of message.frames) addFrame(f);
   } else if (message.type === "frame") {
+    // After the user chose another vehicle, frames of the old one may still be on their way.
+    if (state.vehicle && message.frame.vehicle !== state.vehicle) return;
+    state.vehicle = message.frame.vehicle;
     state.frames += 1;
     state.last = message.frame;
     addFrame(message.frame);

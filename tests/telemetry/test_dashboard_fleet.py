@@ -1,0 +1,186 @@
+"""The dashboard with two real vehicles (`tethersim up --vehicles 2`) in headless Chromium: it lists
+both, the user chooses the second and sees its data, and charts whose values stand still are not
+redrawn every frame.
+
+drone2 is flown to 3 m by a pymavlink ground station while drone1 stays landed and disarmed, so
+what the page shows tells the two apart.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+import pytest
+from telemetry_procs import ROOT, free_port, wait_for
+from test_dashboard import ARTIFACTS, CHROMIUM_FLAGS, find_chromium
+
+os.environ.setdefault("MAVLINK20", "1")  # the vehicles speak MAVLink 2; before mavutil loads
+from pymavlink import mavutil
+
+pytestmark = pytest.mark.integration
+M = mavutil.mavlink
+
+
+def consecutive_free(count: int, kind: int) -> int:
+    """A base port with `count` free ports from it on (instance i of the fleet takes base + i)."""
+    for _ in range(200):
+        base = free_port(kind)
+        held = []
+        try:
+            for i in range(count):
+                s = socket.socket(socket.AF_INET, kind)
+                held.append(s)
+                s.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in held:
+                s.close()
+    raise RuntimeError("no consecutive free ports")
+
+
+def fly_to(conn, system: int, altitude: float, timeout: float = 120.0) -> None:
+    """Arm and take off one vehicle of the fleet by its system id (NAV_TAKEOFF p7 is AMSL, as PX4's)."""
+    deadline = time.monotonic() + timeout
+    last_beat = 0.0
+    home = None
+    prearm_ok = False
+    stage = "wait"
+    while time.monotonic() < deadline:
+        if time.monotonic() - last_beat > 0.5:
+            last_beat = time.monotonic()
+            conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        msg = conn.recv_match(blocking=True, timeout=0.2)
+        if msg is None or msg.get_srcSystem() != system or msg.get_srcComponent() != 1:
+            continue
+        kind = msg.get_type()
+        if kind == "HOME_POSITION":
+            home = msg.altitude * 1e-3
+        elif kind == "SYS_STATUS":
+            prearm_ok = bool(msg.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK)
+        if stage == "wait" and home is not None and prearm_ok:
+            conn.mav.command_long_send(system, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+            stage = "arming"
+        elif stage == "arming" and kind == "COMMAND_ACK" and msg.command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            assert msg.result == M.MAV_RESULT_ACCEPTED
+            conn.mav.command_long_send(system, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan,
+                                       math.nan, home + altitude)
+            stage = "taking off"
+        elif stage == "taking off" and kind == "COMMAND_ACK" and msg.command == M.MAV_CMD_NAV_TAKEOFF:
+            assert msg.result == M.MAV_RESULT_ACCEPTED
+            stage = "climbing"
+        elif stage == "climbing" and kind == "GLOBAL_POSITION_INT":
+            if msg.relative_alt * 1e-3 > altitude - 0.4:
+                return
+    raise AssertionError(f"system {system} did not reach {altitude} m (stage {stage})")
+
+
+def header(page) -> dict:
+    return page.evaluate("""() => ({
+        vehicle: document.getElementById('vehicle').value,
+        options: [...document.getElementById('vehicle').options].map(o => o.value),
+        altitude: document.getElementById('altitude').textContent,
+        mode: document.getElementById('mode').textContent,
+        armed: document.getElementById('armed').textContent,
+        frames: window.tethersimDashboard.frames,
+        passes: window.tethersimDashboard.passes,
+        draws: JSON.parse(JSON.stringify(window.tethersimDashboard.draws)),
+        last: window.tethersimDashboard.last.vehicle})""")
+
+
+def test_choose_the_second_vehicle_and_see_its_data_redrawing_only_what_changed():
+    qgc = free_port(socket.SOCK_DGRAM)
+    http = free_port(socket.SOCK_STREAM)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "scenarios.cli", "up", "--vehicles", "2", "--speed", "0",
+         "--sim-port", str(consecutive_free(2, socket.SOCK_STREAM)),
+         "--gcs-port", str(consecutive_free(2, socket.SOCK_DGRAM)), "--qgc-port", str(qgc),
+         "--api-port", str(consecutive_free(2, socket.SOCK_DGRAM)),
+         "--mavsdk-port", str(consecutive_free(2, socket.SOCK_DGRAM)),
+         "--zenoh", f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}", "--dashboard-port", str(http)],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{qgc}", source_system=255, source_component=190)
+    errors: list[str] = []
+    try:
+        fly_to(conn, 2, 3.0)
+        from playwright.sync_api import sync_playwright
+
+        with tempfile.TemporaryDirectory(prefix="tethersim-chromium-") as profile, sync_playwright() as p:
+            context = p.chromium.launch_persistent_context(
+                profile, executable_path=str(find_chromium()), headless=True, args=CHROMIUM_FLAGS,
+                viewport={"width": 1600, "height": 1000})
+            try:
+                page = context.new_page()
+                page.on("pageerror", lambda exc: errors.append(str(exc)))
+                url = f"http://127.0.0.1:{http}/"
+                assert wait_for(lambda: _answers(url), 60), f"nothing serves {url}"
+                page.goto(url)
+                # Both vehicles listed; drone1 (landed, disarmed) shown first, as `up` asks.
+                page.wait_for_function("""() => document.getElementById('vehicle').options.length === 2
+                    && window.tethersimDashboard.frames > 3
+                    && document.getElementById('armed').textContent === 'disarmed'""", timeout=60_000)
+                first = header(page)
+                assert first["options"] == ["drone1", "drone2"] and first["vehicle"] == "drone1"
+                assert abs(float(first["altitude"])) < 0.5
+                # Redraw only what changed: drone1's motors (all zero) and mode stand still, so those
+                # charts are never redrawn for a change, only to slide their time axis (once a second
+                # at most), while the frames come at 10 Hz and other charts move.
+                time.sleep(4.0)
+                steady = header(page)
+                assert steady["passes"] > first["passes"] and steady["frames"] > first["frames"]
+                for chart in ("motors", "mode"):
+                    assert redraws(steady, first, chart, "changed") == 0, (chart, steady["draws"])
+                    assert redraws(steady, first, chart, "slid") <= 5.0 + 1, (chart, steady["draws"])
+                # Choose the second vehicle, as a person does with the selector.
+                page.select_option("#vehicle", "drone2")
+                page.wait_for_function("""() => window.tethersimDashboard.last.vehicle === 'drone2'
+                    && document.getElementById('armed').textContent === 'ARMED'
+                    && Number(document.getElementById('altitude').textContent) > 2.5""", timeout=30_000)
+                second = header(page)
+                assert second["vehicle"] == "drone2" and second["mode"] == "AUTO.LOITER"
+                assert float(second["altitude"]) == pytest.approx(3.0, abs=0.6)
+                time.sleep(2.0)
+                flying = header(page)
+                assert flying["last"] == "drone2"  # no frame of drone1 slips in after the switch
+                # Hovering motors move between any two passes: redrawn for a change every time.
+                passes = flying["passes"] - second["passes"]
+                assert passes > 0
+                assert redraws(flying, second, "motors", "changed") == passes, flying["draws"]
+                ARTIFACTS.mkdir(exist_ok=True)
+                page.screenshot(path=str(ARTIFACTS / "dashboard-fleet-drone2.png"))
+                assert not errors, errors
+            finally:
+                context.close()
+    finally:
+        conn.close()
+        if proc.poll() is None:
+            proc.send_signal(2)
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def redraws(later: dict, earlier: dict, chart: str, reason: str) -> int:
+    def of(snapshot: dict) -> int:
+        return snapshot["draws"].get(chart, {}).get(reason, 0)
+
+    return of(later) - of(earlier)
+
+
+def _answers(url: str) -> bool:
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(url, timeout=2.0) as response:
+            return response.status == 200
+    except OSError:
+        return False
