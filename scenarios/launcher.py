@@ -134,7 +134,8 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         sim += ["--no-zenoh"] if args.no_zenoh else instance_zenoh(args, v)
         sim += ["--vehicle", v.name] + (["--config", args.config] if args.config else [])
         if v.index > 0:
-            sim += ["--home-offset", "0", repr(v.east_m), "--run-dir", f"runs/sim/{v.name}"]
+            sim += ["--home-offset", "0", repr(v.east_m), "--instance", str(v.index),
+                    "--run-dir", f"runs/sim/{v.name}"]
         autopilot = [
             *python,
             "autopilot",

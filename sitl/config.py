@@ -239,6 +239,11 @@ class SensorsConfig:
     """All sensor models. `noise_free` zeroes every noise, bias, drift and vibration (for tests)."""
 
     noise_free: bool = _doc("exact sensors", default=False)
+    instance: int = _doc(
+        "fleet instance: each vehicle of a fleet draws its own noise from the one seed "
+        "(the wind does not: it is shared); 0: a single vehicle",
+        default=0,
+    )
     imu: ImuConfig = field(default_factory=ImuConfig)
     mag: MagConfig = field(default_factory=MagConfig)
     baro: BaroConfig = field(default_factory=BaroConfig)
@@ -595,6 +600,7 @@ def validate(config: SimConfig, source: str = "config") -> None:
         f"expected -90..90, got {s.mag.inclination_deg!r}",
     )
     non_negative(s.baro, "sensors.baro", "noise_pa", "drift_pa_per_sqrt_s")
+    need(0 <= s.instance < 256, "sensors.instance", f"expected 0..255, got {s.instance!r}")
     g = s.gps
     non_negative(
         g,

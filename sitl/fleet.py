@@ -14,8 +14,11 @@ from sitl.config import SimConfig, validate
 from sitl.geodesy import Geodetic, LocalFrame
 
 
-def place(config: SimConfig, north_m: float, east_m: float) -> SimConfig:
-    """`config` for a vehicle whose home is (north_m, east_m) from the configured home, ground level kept."""
+def place(config: SimConfig, north_m: float, east_m: float, instance: int = 0) -> SimConfig:
+    """`config` for a vehicle whose home is (north_m, east_m) from the configured home, ground level kept.
+
+    `instance` (PX4's instance number) gives the vehicle sensor noise of its own from the same seed.
+    """
     home = config.home
     moved = LocalFrame(Geodetic(home.latitude_deg, home.longitude_deg, home.altitude_m)).to_geodetic(
         north_m, east_m, 0.0
@@ -28,6 +31,7 @@ def place(config: SimConfig, north_m: float, east_m: float) -> SimConfig:
         wind=dataclasses.replace(
             config.wind, field_origin=(origin[0] + north_m, origin[1] + east_m, origin[2])
         ),
+        sensors=dataclasses.replace(config.sensors, instance=instance),
     )
     validate(placed, "fleet placement")
     return placed

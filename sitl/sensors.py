@@ -70,9 +70,10 @@ def earth_field_ned(inclination_deg: float, declination_deg: float, strength_gau
     )
 
 
-def spawn_generators(seed: int) -> dict[str, np.random.Generator]:
-    """One independent Generator per sensor stream, all derived from `seed`."""
-    children = np.random.SeedSequence(seed).spawn(len(SENSOR_STREAMS))
+def spawn_generators(seed: int, instance: int = 0) -> dict[str, np.random.Generator]:
+    """One independent Generator per sensor stream, all derived from `seed` (and a fleet's `instance`)."""
+    entropy = seed if instance == 0 else [seed, instance]  # instance 0 keeps the single vehicle's noise
+    children = np.random.SeedSequence(entropy).spawn(len(SENSOR_STREAMS))
     return {
         name: np.random.Generator(np.random.PCG64(child))
         for name, child in zip(SENSOR_STREAMS, children, strict=True)

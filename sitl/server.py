@@ -103,7 +103,7 @@ class SimulationServer:
 
         home = config.home
         self.local = LocalFrame(Geodetic(home.latitude_deg, home.longitude_deg, home.altitude_m))
-        generators = sensors.spawn_generators(config.seed)
+        generators = sensors.spawn_generators(config.seed, config.sensors.instance)
         noise_free = config.sensors.noise_free
         self.imu = sensors.Imu(config.sensors.imu, generators["imu"], rates.sensor_hz, noise_free)
         self.mag = sensors.Magnetometer(config.sensors.mag, generators["mag"], noise_free)

@@ -61,6 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
         "turbulence there (several vehicles; tethersim up --vehicles sets it)",
     )
     parser.add_argument(
+        "--instance",
+        type=int,
+        default=0,
+        help="fleet instance, as PX4's -i: sensor noise of its own from the same seed (default 0)",
+    )
+    parser.add_argument(
         "--zenoh-listen",
         action="append",
         metavar="ENDPOINT",
@@ -131,8 +137,9 @@ def apply_arguments(config: SimConfig, args: argparse.Namespace) -> SimConfig:
         changes["vehicle_name"] = args.vehicle
     config = dataclasses.replace(config, **changes)
     config_module.validate(config, "command line")
-    if args.home_offset is not None:
-        config = fleet.place(config, *args.home_offset)
+    if args.home_offset is not None or args.instance:
+        north, east = args.home_offset if args.home_offset is not None else (0.0, 0.0)
+        config = fleet.place(config, north, east, args.instance)
     return config
 
 

@@ -52,3 +52,22 @@ def test_the_downwind_vehicle_feels_the_same_gusts_later() -> None:
     second = world.build_model(fleet.place(north_wind, 0.0, 5.0))
     for t in times:
         assert second.wind_at(t) == pytest.approx(first.wind_at(t), abs=1e-12)
+
+
+def test_each_instance_draws_its_own_sensor_noise_and_instance_0_the_single_vehicles() -> None:
+    from sitl import sensors
+
+    single = sensors.spawn_generators(5)
+    again = sensors.spawn_generators(5, 0)
+    second = sensors.spawn_generators(5, 1)
+    third = sensors.spawn_generators(5, 2)
+    a, b, c, d = (g["imu"].standard_normal(8) for g in (single, again, second, third))
+    assert np.array_equal(a, b)
+    assert not np.allclose(a, c) and not np.allclose(c, d)
+    base = turbulent_config((0.0, 0.0, 0.0))
+    placed = fleet.place(base, 0.0, 0.0, instance=1)
+    assert placed.sensors.instance == 1
+    first, other = world.build_model(base), world.build_model(placed)
+    assert first.environment.wind.turbulence is not None
+    for t in np.linspace(0.0, 30.0, 61):  # the same place in the field: the same air, whatever the noise
+        assert np.array_equal(other.wind_at(t), first.wind_at(t))
