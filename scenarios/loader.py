@@ -43,7 +43,15 @@ def key_lines(text: str) -> dict[str, int]:
         if depth == 0:
             header = _HEADER.match(line)
             if header:
-                name = ".".join(_split_key(header.group(2)))
+                # A table inside an array of tables belongs to its latest element:
+                # [[vehicles.steps]] after the second [[vehicles]] is vehicles[1].steps[k].
+                parts = _split_key(header.group(2))
+                name = ""
+                for k, part in enumerate(parts):
+                    name = f"{name}.{part}" if name else part
+                    opens_new_element = k == len(parts) - 1 and header.group(1) == "[["
+                    if name in counts and not opens_new_element:
+                        name = f"{name}[{counts[name] - 1}]"
                 if header.group(1) == "[[":
                     index = counts.get(name, 0)
                     counts[name] = index + 1

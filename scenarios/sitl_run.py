@@ -197,42 +197,141 @@ class _Finished(Exception):
     """The timeline is done (or the run must stop): leave the frame loop."""
 
 
-def run_sitl(
-    scenario: Scenario,
-    out_dir: Path,
-    speed: float | None = None,
-    progress: Callable[[float], None] | None = None,
-) -> SitlRun:
-    """Fly the scenario on the real stack; the recording is built from the server's truth."""
-    config = scenario.sim_config()
-    params = scenario.autopilot_params()
-    gear_height = float(np.max(np.array(config.vehicle.gear_points)[:, 2]))
-    stack = stack_module.Stack(config, params, out_dir, speed, scenario.output.sample_hz)
-    server = stack.config
-    frame = LocalFrame(Geodetic(config.home.latitude_deg, config.home.longitude_deg, config.home.altitude_m))
-    home = np.array([config.start.north_m, config.start.east_m, -gear_height])
-    timeline = Timeline(
-        scenario.steps, home=home.copy(), acceptance=(params["NAV_ACC_RAD"], params["NAV_MC_ALT_RAD"])
-    )
-    links = config.tether.links
-    recording = Recording(links=links, motors=4)
-    interval_us = round(1e6 / server.rates.truth_hz)
-    end_s = scenario.duration
-    limit_s = scenario.time_limit if end_s is None else min(end_s, scenario.time_limit)
-    wall_deadline = time.monotonic() + stack_module.wall_limit(limit_s)
-    truths: dict[int, dict] = {}
-    targets: list[tuple[int, np.ndarray]] = [(0, timeline.target.copy())]
-    error = ""
-    missing = 0
-    gcs = GroundStation(stack.ports.gcs, stack.ports.autopilot_gcs, out_dir / "flight.tlog")
-    gate = HilGate(stack.ports.gate, stack.ports.sim)
-    feed: TruthFeed | None = None
-    selector = selectors.DefaultSelector()
-    codes: dict = {}
-    state = {"due": 0, "latest": None, "frames": 0, "no_estimate": 0, "missing_times": []}
+class VehicleRun:
+    """One vehicle's run on the real stack: its server, autopilot, gate, ground station and timeline.
 
-    def take_truth(until_usec: int, wait: float) -> None:
+    `start()` brings the stack up; `handle(tag)` serves one ready socket of it (the caller's selector
+    holds every vehicle's sockets, tagged `(self, what)`); once `done`, `finish()` stops the stack and
+    builds the recording from the server's truth. A fleet runs several at once, each on its own
+    simulated clock (their lockstep links are independent), so each is as deterministic as one alone.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        out_dir: Path,
+        speed: float | None,
+        progress: Callable[[float], None] | None = None,
+        zenoh_connect: tuple[str, ...] = (),
+    ) -> None:
+        self.scenario, self.out_dir, self.progress = scenario, out_dir, progress
+        self.config = config = scenario.sim_config()
+        self.params = params = scenario.autopilot_params()
+        self.gear_height = float(np.max(np.array(config.vehicle.gear_points)[:, 2]))
+        self.stack = stack_module.Stack(
+            config, params, out_dir, speed, scenario.output.sample_hz, zenoh_connect
+        )
+        self.server = self.stack.config
+        self.frame = LocalFrame(
+            Geodetic(config.home.latitude_deg, config.home.longitude_deg, config.home.altitude_m)
+        )
+        self.home = np.array([config.start.north_m, config.start.east_m, -self.gear_height])
+        self.timeline = Timeline(
+            scenario.steps,
+            home=self.home.copy(),
+            acceptance=(params["NAV_ACC_RAD"], params["NAV_MC_ALT_RAD"]),
+        )
+        self.interval_us = round(1e6 / self.server.rates.truth_hz)
+        self.end_s = scenario.duration
+        self.limit_s = scenario.time_limit if self.end_s is None else min(self.end_s, scenario.time_limit)
+        self.wall_deadline = math.inf
+        self.truths: dict[int, dict] = {}
+        self.targets: list[tuple[int, np.ndarray]] = [(0, self.timeline.target.copy())]
+        self.error = ""
+        self.done = False
+        self.missing = 0
+        ports = self.stack.ports
+        self.gcs = GroundStation(ports.gcs, ports.autopilot_gcs, out_dir / "flight.tlog")
+        self.gate = HilGate(self.stack.ports.gate, self.stack.ports.sim)
+        self.feed: TruthFeed | None = None
+        self.pilot: SitlPilot | None = None
+        self.selector: selectors.BaseSelector | None = None
+        self.codes: dict = {}
+        self.state = {"due": 0, "latest": None, "frames": 0, "no_estimate": 0, "missing_times": []}
+        self.last_check = 0.0
+
+    # ---- start-up -------------------------------------------------------------------------------
+    def start_server(self) -> None:
+        self.stack.start_server()
+
+    def start(self, selector: selectors.BaseSelector) -> None:
+        """After start_server(): wait for it, then start the autopilot and register our sockets."""
+        self.stack.wait_for_server()
+        self.feed = TruthFeed(self.stack.ports.zenoh_endpoint, self.server.vehicle_name)
+        if not self.feed.wait_for_server(30.0):
+            raise RuntimeError("no answer from the physics server on Zenoh")
+        self.pilot = SitlPilot(self.gcs, self.feed, self.frame, float(self.home[2]))
+        self.stack.start_autopilot()
+        self.selector = selector
+        selector.register(self.gate.listener, selectors.EVENT_READ, (self, "accept"))
+        selector.register(self.gcs.sock, selectors.EVENT_READ, (self, "gcs"))
+        self.wall_deadline = time.monotonic() + stack_module.wall_limit(self.limit_s)
+
+    # ---- the loop -------------------------------------------------------------------------------
+    def stop_with(self, error: str) -> None:
+        """End this vehicle's run (an empty error: it ended as it should)."""
+        if not self.done:
+            self.done, self.error = True, error
+            self._unregister()
+
+    def tick(self) -> None:
+        """Once per turn of the caller's loop: the wall-clock watchdogs."""
+        if self.done:
+            return
+        now_wall = time.monotonic()
+        if now_wall > self.wall_deadline:
+            self.stop_with(f"stopped after {stack_module.wall_limit(self.limit_s):.0f} s of wall time")
+        elif now_wall - self.last_check > 0.5:
+            self.last_check = now_wall
+            try:
+                self.stack.check_alive()
+            except RuntimeError as exc:
+                self.stop_with(str(exc))
+                return
+            self.gcs.heartbeat()
+
+    def handle(self, what: str) -> None:
+        """Serve one ready socket of this vehicle; a reason to stop ends its run."""
+        try:
+            self._handle(what)
+        except _Finished as finished:
+            self.stop_with(str(finished))
+        except (RuntimeError, OSError) as exc:
+            self.stop_with(str(exc))
+
+    def _handle(self, what: str) -> None:
+        gate, selector = self.gate, self.selector
+        if what == "accept":
+            gate.accept()
+            selector.register(gate.sim, selectors.EVENT_READ, (self, "sim"))
+            selector.register(gate.autopilot, selectors.EVENT_READ, (self, "autopilot"))
+        elif what == "gcs":
+            self.gcs.poll()
+        elif what == "autopilot":
+            if not gate.relay_autopilot():
+                raise _Finished("the autopilot closed the simulator link")
+        elif what == "sim":
+            messages = gate.read_sim()
+            if messages is None:
+                raise _Finished("the physics server closed the simulator link")
+            for message in messages:
+                if message.get_type() == "HIL_SENSOR":
+                    self.on_frame(int(message.time_usec))
+                gate.pass_to_autopilot(message)
+
+    def _unregister(self) -> None:
+        if self.selector is None:
+            return
+        for sock in (self.gate.listener, self.gcs.sock, self.gate.sim, self.gate.autopilot):
+            if sock is not None:
+                try:
+                    self.selector.unregister(sock)
+                except (KeyError, ValueError):
+                    pass
+
+    def take_truth(self, until_usec: int, wait: float) -> None:
         """Queue truth samples until one of time >= until_usec has arrived (or `wait` wall seconds)."""
+        state, feed = self.state, self.feed
         deadline = time.monotonic() + wait
         while True:
             latest = state["latest"]
@@ -245,13 +344,13 @@ def run_sitl(
                     return
                 continue
             t = int(sample["time_usec"])
-            if t not in truths and sample.get("status") != "waiting":
-                truths[t] = sample
+            if t not in self.truths and sample.get("status") != "waiting":
+                self.truths[t] = sample
                 if latest is None or t >= latest["time_usec"]:
                     state["latest"] = sample
 
-    def on_frame(t_usec: int) -> None:
-        nonlocal missing
+    def on_frame(self, t_usec: int) -> None:
+        state, gcs, server, timeline = self.state, self.gcs, self.server, self.timeline
         state["frames"] += 1
         if state["frames"] == 1:
             gcs.first_frame_usec = t_usec
@@ -262,13 +361,13 @@ def run_sitl(
         gcs.heartbeat()
         gcs.poll()
         if t_usec < state["due"]:
-            take_truth(t_usec, 0.0)
+            self.take_truth(t_usec, 0.0)
             return
-        state["due"] = next_due(state["due"], interval_us, t_usec)
-        take_truth(t_usec, TRUTH_WAIT_S)
+        state["due"] = next_due(state["due"], self.interval_us, t_usec)
+        self.take_truth(t_usec, TRUTH_WAIT_S)
         latest = state["latest"]
         if latest is None or latest["time_usec"] != t_usec:
-            missing += 1
+            self.missing += 1
             state["missing_times"].append(t_usec)
             log.warning(
                 "no truth sample for t = %d us (latest: %s)",
@@ -277,7 +376,7 @@ def run_sitl(
             )
             return
         now = t_usec * 1e-6
-        observation, position = _observation(latest, timeline, gear_height)
+        observation, position = _observation(latest, timeline, self.gear_height)
         believed = position
         if not np.all(np.isnan(timeline.target)):
             # What the autopilot believed one frame ago: the estimate it sent after answering it.
@@ -287,101 +386,114 @@ def run_sitl(
                 # Horizontal from its latitude and longitude; vertical from its altitude above its
                 # home, the reference take-off and go-to altitudes are sent in.
                 latitude, longitude, amsl, relative = gcs.estimate
-                north, east, _ = frame.to_ned(latitude, longitude, amsl)
-                believed = np.array([north, east, home[2] - relative])
+                north, east, _ = self.frame.to_ned(latitude, longitude, amsl)
+                believed = np.array([north, east, self.home[2] - relative])
                 observation["reached"] = timeline.reached(believed)
             else:
                 state["no_estimate"] += 1
         before = timeline.target.copy()
-        timeline.update(now, observation, position, pilot, believed)
+        timeline.update(now, observation, position, self.pilot, believed)
         if not np.array_equal(before, timeline.target, equal_nan=True):
-            targets.append((t_usec, timeline.target.copy()))
-        if progress is not None:
-            progress(now)
+            self.targets.append((t_usec, timeline.target.copy()))
+        if self.progress is not None:
+            self.progress(now)
         if latest.get("status") == "diverged":
             raise _Finished(f"the physics diverged: {latest.get('status_detail', '')}")
-        if (end_s is None and timeline.done) or now >= limit_s - 1e-9:
+        if (self.end_s is None and timeline.done) or now >= self.limit_s - 1e-9:
             raise _Finished(
                 ""
-                if timeline.done or end_s is not None
-                else f"time limit of {scenario.time_limit:g} s reached"
+                if timeline.done or self.end_s is not None
+                else f"time limit of {self.scenario.time_limit:g} s reached"
             )
 
-    try:
-        stack.start_server()
-        stack.wait_for_server()
-        feed = TruthFeed(stack.ports.zenoh_endpoint, server.vehicle_name)
-        if not feed.wait_for_server(30.0):
-            raise RuntimeError("no answer from the physics server on Zenoh")
-        pilot = SitlPilot(gcs, feed, frame, float(home[2]))
-        stack.start_autopilot()
-        selector.register(gate.listener, selectors.EVENT_READ, "accept")
-        selector.register(gcs.sock, selectors.EVENT_READ, "gcs")
-        last_check = 0.0
-        while True:
-            now_wall = time.monotonic()
-            if now_wall > wall_deadline:
-                raise _Finished(f"stopped after {stack_module.wall_limit(limit_s):.0f} s of wall time")
-            if now_wall - last_check > 0.5:
-                last_check = now_wall
-                stack.check_alive()
-                gcs.heartbeat()
-            for key, _ in selector.select(timeout=0.1):
-                if key.data == "accept":
-                    gate.accept()
-                    selector.register(gate.sim, selectors.EVENT_READ, "sim")
-                    selector.register(gate.autopilot, selectors.EVENT_READ, "autopilot")
-                elif key.data == "gcs":
-                    gcs.poll()
-                elif key.data == "autopilot":
-                    if not gate.relay_autopilot():
-                        raise _Finished("the autopilot closed the simulator link")
-                elif key.data == "sim":
-                    messages = gate.read_sim()
-                    if messages is None:
-                        raise _Finished("the physics server closed the simulator link")
-                    for message in messages:
-                        if message.get_type() == "HIL_SENSOR":
-                            on_frame(int(message.time_usec))
-                        gate.pass_to_autopilot(message)
-    except _Finished as done:
-        error = str(done)
-    except (RuntimeError, OSError) as exc:
-        error = str(exc)
-    finally:
-        codes = stack.stop()
+    # ---- the end --------------------------------------------------------------------------------
+    def finish(self) -> SitlRun:
+        """Stop the stack and build the recording from the server's truth."""
+        self._unregister()
+        self.codes = self.stack.stop()
+        gcs, gate = self.gcs, self.gate
         gcs.poll()
         gate.close()
         gcs.close()
-        if feed is not None:
-            feed.close()
-        selector.close()
-    final = state["latest"]["time_usec"] if state["latest"] is not None else 0
-    target_index = 0
-    for t in sorted(k for k in truths if k <= final):
-        while target_index + 1 < len(targets) and targets[target_index + 1][0] <= t:
-            target_index += 1
-        recording.add(_sample(truths[t], targets[target_index][1], gcs.mode_at(t), gear_height))
-    extra = {
-        "sitl": {
-            "ports": vars(stack.ports),
-            "exit_codes": codes,
-            "frames": gate.frames,
-            "missing_truth_frames": missing,
-            "missing_estimates": state["no_estimate"],
-            "missing_truth_times_us": state["missing_times"][:20],
-            "keepalive_heartbeats": gcs.keepalives,
-            "truth_hz": server.rates.truth_hz,
-            "gcs_messages": gcs.received,
-            "statustexts": gcs.texts[-50:],
-            "logs": {name: str(stack.dir / f"{name}.log") for name in ("sim", "autopilot")},
+        if self.feed is not None:
+            self.feed.close()
+        recording = Recording(links=self.config.tether.links, motors=4)
+        final = self.state["latest"]["time_usec"] if self.state["latest"] is not None else 0
+        target_index, targets = 0, self.targets
+        for t in sorted(k for k in self.truths if k <= final):
+            while target_index + 1 < len(targets) and targets[target_index + 1][0] <= t:
+                target_index += 1
+            recording.add(_sample(self.truths[t], targets[target_index][1], gcs.mode_at(t), self.gear_height))
+        stack, server = self.stack, self.server
+        extra = {
+            "sitl": {
+                "ports": vars(stack.ports),
+                "exit_codes": self.codes,
+                "frames": gate.frames,
+                "missing_truth_frames": self.missing,
+                "missing_estimates": self.state["no_estimate"],
+                "missing_truth_times_us": self.state["missing_times"][:20],
+                "keepalive_heartbeats": gcs.keepalives,
+                "truth_hz": server.rates.truth_hz,
+                "gcs_messages": gcs.received,
+                "statustexts": gcs.texts[-50:],
+                "logs": {name: str(stack.dir / f"{name}.log") for name in ("sim", "autopilot")},
+            }
         }
-    }
-    paths = {
-        "tlog": out_dir / "flight.tlog",
-        "sim_config": stack.sim_file,
-        "autopilot_params": stack.params_file,
-    }
-    if missing:
-        log.warning("%d truth samples did not arrive: the time series has gaps", missing)
-    return SitlRun(recording, timeline, error, server.rates.truth_hz, list(timeline.events), extra, paths)
+        paths = {
+            "tlog": self.out_dir / "flight.tlog",
+            "sim_config": stack.sim_file,
+            "autopilot_params": stack.params_file,
+        }
+        if self.missing:
+            log.warning("%d truth samples did not arrive: the time series has gaps", self.missing)
+        events = list(self.timeline.events)
+        return SitlRun(recording, self.timeline, self.error, server.rates.truth_hz, events, extra, paths)
+
+
+def run_sitl(
+    scenario: Scenario,
+    out_dir: Path,
+    speed: float | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> SitlRun:
+    """Fly the scenario on the real stack; the recording is built from the server's truth."""
+    return run_fleet([(scenario, out_dir)], speed, progress)[0]
+
+
+def run_fleet(
+    vehicles: list[tuple[Scenario, Path]],
+    speed: float | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> list[SitlRun]:
+    """Fly several vehicles at once, each its own scenario into its own directory, on one Zenoh network.
+
+    The first vehicle's server listens on its own endpoint and the others connect to it, as
+    `tethersim up --vehicles` does. `progress` follows the first vehicle's clock.
+    """
+    runs: list[VehicleRun] = []
+    selector = selectors.DefaultSelector()
+    try:
+        for i, (scenario, out_dir) in enumerate(vehicles):
+            connect = (runs[0].stack.ports.zenoh_endpoint,) if runs else ()
+            runs.append(VehicleRun(scenario, out_dir, speed, progress if i == 0 else None, connect))
+        for run in runs:
+            run.start_server()  # all at once: they compile and settle in parallel
+        for run in runs:
+            try:
+                run.start(selector)
+            except (RuntimeError, OSError) as exc:
+                run.stop_with(str(exc))
+        while not all(run.done for run in runs):
+            for run in runs:
+                run.tick()
+            for key, _ in selector.select(timeout=0.1):
+                run, what = key.data
+                if not run.done:
+                    run.handle(what)
+        return [run.finish() for run in runs]
+    finally:
+        for run in runs:
+            if run.stack.processes and any(p.poll() is None for _, p in run.stack.processes):
+                run.stack.stop()
+        selector.close()

@@ -22,7 +22,7 @@ from autopilot_bridge.params import INT32, SPECS, ParamTable
 from scenarios import conditions
 from scenarios.errors import ScenarioError
 from sitl import config as sim_config
-from sitl import faults
+from sitl import faults, fleet
 from sitl.config import describe_value
 
 MODES = ("sitl", "direct")
@@ -49,9 +49,14 @@ TOP_LEVEL = (
     "criteria",
     "output",
     "claim",
+    "vehicles",
+    "spacing",
     *SIM_SCALARS,
     *SIM_SECTIONS,
 )
+# Keys of one [[vehicles]] table: what a vehicle of a fleet has of its own.
+VEHICLE_KEYS = ("name", "offset", "initial", "params", "steps", "criteria")
+PER_VEHICLE = ("initial", "steps", "criteria")  # with [[vehicles]], only inside them
 INITIAL_STATES = ("landed", "hovering")
 TETHER_SHAPES = ("hanging", "horizontal", "angles")
 PARAM_SPECS = {spec.name: spec for spec in SPECS}
@@ -474,6 +479,56 @@ class Claim:
         return cls(string(data["source"], f"{prefix}source"), string(data["text"], f"{prefix}text"))
 
 
+# ------------------------------------------------------------------------------------------ fleets
+@dataclass(frozen=True)
+class FleetVehicle:
+    """One vehicle of a fleet scenario: its Zenoh name, where its home is, and its own scenario."""
+
+    name: str
+    offset: tuple[float, float]  # (north, east) m of its home from the scenario's [home]
+    scenario: Scenario  # the shared sections with this vehicle's initial, params, steps and criteria
+
+
+def _fleet(data: Mapping[str, Any], source: str) -> tuple[FleetVehicle, ...]:
+    """The [[vehicles]] tables, each checked as a scenario of its own (errors keep their vehicles[i]. path).
+
+    PX4 numbering: vehicle i is instance i, named drone{i+1} unless it says otherwise, its home
+    `spacing` m (default 5) east of the previous one unless it gives an `offset`.
+    """
+    raw = data["vehicles"]
+    if not isinstance(raw, list) or not raw:
+        raise ScenarioError("vehicles", f"expected a non-empty array of tables ([[vehicles]]), got "
+                                        f"{describe_value(raw)}")
+    if len(raw) > 250:
+        raise ScenarioError("vehicles", f"expected at most 250 vehicles (MAVLink system ids), got {len(raw)}")
+    spacing = number(data.get("spacing", 5.0), "spacing")
+    shared = {k: copy.deepcopy(v) for k, v in data.items() if k not in ("vehicles", "spacing", "params")}
+    shared_params = table(data.get("params", {}), "params")
+    out: list[FleetVehicle] = []
+    for i, entry in enumerate(raw):
+        prefix = f"vehicles[{i}]."
+        entry = table(entry, prefix.rstrip("."))
+        only_known(entry, VEHICLE_KEYS, prefix)
+        name = string(entry.get("name", f"drone{i + 1}"), f"{prefix}name")
+        if not name or not all(c.isalnum() or c in "-_" for c in name):
+            raise ScenarioError(f"{prefix}name", f"expected letters, digits, '-' or '_' (a Zenoh key chunk), "
+                                                 f"got {name!r}")
+        if name in (v.name for v in out):
+            raise ScenarioError(f"{prefix}name", f"vehicle names must be unique, {name!r} is taken")
+        north, east = vector(entry.get("offset", [0.0, i * spacing]), f"{prefix}offset", 2)
+        own = {**shared, "name": f"{data['name']} {name}", "vehicle_name": name,
+               "params": {**shared_params, **table(entry.get("params", {}), f"{prefix}params")}}
+        own.update({k: copy.deepcopy(entry[k]) for k in PER_VEHICLE if k in entry})
+        try:
+            single = Scenario._from_dict(own, source)
+            single = dataclasses.replace(single, placement=(north, east, i))
+        except ScenarioError as exc:
+            key = f"{prefix}{exc.key}" if exc.key else prefix.rstrip(".")
+            raise ScenarioError(key, exc.message) from None
+        out.append(FleetVehicle(name, (north, east), single))
+    return tuple(out)
+
+
 # ------------------------------------------------------------------------------------------ the scenario
 @dataclass(frozen=True)
 class Scenario:
@@ -499,6 +554,10 @@ class Scenario:
     claim: Claim | None = None
     source: str = "<scenario>"
     data: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    # A fleet: each vehicle its own single-vehicle scenario (empty: this scenario is one vehicle).
+    vehicles: tuple[FleetVehicle, ...] = ()
+    # Where this vehicle stands in a fleet: (north m, east m) of its home from [home], and its instance.
+    placement: tuple[float, float, int] = (0.0, 0.0, 0)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "steps", tuple(self.steps))
@@ -538,7 +597,16 @@ class Scenario:
             raise ScenarioError(
                 "criteria", f"expected an array of tables ([[criteria]]), got {describe_value(criteria_raw)}"
             )
-        return cls(
+        if "vehicles" in data:
+            for key in PER_VEHICLE:
+                if key in data:
+                    raise ScenarioError(
+                        key, f"with [[vehicles]] each vehicle has its own {key}: move it into its "
+                        "[[vehicles]] table",
+                    )
+        elif "spacing" in data:
+            raise ScenarioError("spacing", "only used with [[vehicles]]")
+        scenario = cls(
             name=string(data["name"], "name"),
             description=string(data.get("description", ""), "description"),
             seed=integer(data.get("seed", 0), "seed", 0),
@@ -555,6 +623,11 @@ class Scenario:
             source=source,
             data=copy.deepcopy(dict(data)),
         )
+        if "vehicles" not in data:
+            return scenario
+        if scenario.mode != "sitl":
+            raise ScenarioError("mode", "several vehicles ([[vehicles]]) fly in mode 'sitl' only")
+        return dataclasses.replace(scenario, vehicles=_fleet(data, source))
 
     @classmethod
     def load(cls, path: Any) -> Scenario:
@@ -664,7 +737,11 @@ class Scenario:
         if isinstance(data.get("tether"), dict) and "layout" in data["tether"]:
             raise ScenarioError("tether.layout", "set the initial tether shape in [initial] instead")
         try:
-            return sim_config.from_dict(data, "scenario")
+            config = sim_config.from_dict(data, "scenario")
+            north, east, instance = self.placement
+            if (north, east, instance) != (0.0, 0.0, 0):
+                config = fleet.place(config, north, east, instance)
+            return config
         except sim_config.ConfigError as exc:
             text = str(exc)
             prefix = f"{exc.source}: {exc.key}: " if exc.key else f"{exc.source}: "

@@ -52,7 +52,8 @@ class Ports:
 
 
 def server_config(
-    config: sim_config.SimConfig, ports: Ports, run_dir: Path, speed: float | None, sample_hz: float = 0.0
+    config: sim_config.SimConfig, ports: Ports, run_dir: Path, speed: float | None, sample_hz: float = 0.0,
+    zenoh_connect: tuple[str, ...] = (),
 ) -> sim_config.SimConfig:
     """The scenario's physics configuration with the runner's link, Zenoh and logging settings.
 
@@ -72,7 +73,7 @@ def server_config(
         enabled=True,
         mode="peer",
         listen=(ports.zenoh_endpoint,),
-        connect=(),
+        connect=zenoh_connect,  # a fleet's other servers: one Zenoh network for the run
         multicast_scouting=False,
         config_file="",
     )
@@ -102,11 +103,12 @@ class Stack:
         out_dir: Path,
         speed: float | None,
         sample_hz: float = 0.0,
+        zenoh_connect: tuple[str, ...] = (),
     ) -> None:
         self.ports = Ports()
         self.dir = out_dir / "sitl"
         self.dir.mkdir(parents=True, exist_ok=True)
-        self.config = server_config(config, self.ports, self.dir, speed, sample_hz)
+        self.config = server_config(config, self.ports, self.dir, speed, sample_hz, zenoh_connect)
         self.sim_file = self.dir / "sim.toml"
         self.params_file = self.dir / "params.toml"
         self.sim_file.write_text(sim_config.to_toml(self.config), encoding="utf-8")
