@@ -66,12 +66,14 @@ class GroundStation:
     texts: list[str] = field(default_factory=list)
     homes: list[float] = field(default_factory=list)  # HOME_POSITION altitudes (m AMSL), in arrival order
     received: int = 0
+    system_id: int = 1  # the autopilot's MAV_SYS_ID (a fleet's vehicle i has i + 1)
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", self.local_port))
         self.sock.setblocking(False)
         self.remote = ("127.0.0.1", self.autopilot_port)
+        self.autopilot = (self.system_id, AUTOPILOT[1])
         self.mav = mavlink.MAVLink(None, srcSystem=GCS_SYSTEM, srcComponent=GCS_COMPONENT)
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
@@ -130,7 +132,7 @@ class GroundStation:
     def _handle(self, msg) -> None:
         self.received += 1
         kind = msg.get_type()
-        if (msg.get_srcSystem(), msg.get_srcComponent()) != AUTOPILOT:
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot:
             return
         self.seen_autopilot = True
         stamp = getattr(msg, "time_boot_ms", None)
@@ -192,11 +194,11 @@ class GroundStation:
         start = len(self.acks)
         p = list(params) + [math.nan] * (7 - len(params))
         if frame is None:
-            self.send(self.mav.command_long_encode(*AUTOPILOT, command, 0, *p))
+            self.send(self.mav.command_long_encode(*self.autopilot, command, 0, *p))
         else:
             self.send(
                 self.mav.command_int_encode(
-                    *AUTOPILOT,
+                    *self.autopilot,
                     frame,
                     command,
                     0,
@@ -227,7 +229,7 @@ class GroundStation:
             kind = mavlink.MAV_PARAM_TYPE_INT32
         else:
             wire, kind = float(value), mavlink.MAV_PARAM_TYPE_REAL32
-        self.send(self.mav.param_set_encode(*AUTOPILOT, name.encode(), wire, kind))
+        self.send(self.mav.param_set_encode(*self.autopilot, name.encode(), wire, kind))
         return self.wait(lambda: self.param_values.get(name), timeout)
 
     def close(self) -> None:

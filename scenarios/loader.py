@@ -56,6 +56,7 @@ def key_lines(text: str) -> dict[str, int]:
                     index = counts.get(name, 0)
                     counts[name] = index + 1
                     current = f"{name}[{index}]"
+                    lines.setdefault(name, number)  # the array itself: where its first element starts
                 else:
                     current = name
                 lines.setdefault(current, number)

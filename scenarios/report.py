@@ -91,6 +91,53 @@ def summary(
     )
 
 
+def fleet_summary(scenario: Scenario, passed: bool, results: dict[str, Any], wall_s: float) -> dict[str, Any]:
+    """The fleet's summary.json: its verdict and, per vehicle, where it stood and how it did."""
+    placements = {v.name: v for v in scenario.vehicles}
+    return _plain({
+        "scenario": scenario.name,
+        "description": scenario.description,
+        "source": scenario.source,
+        "mode": "sitl",
+        "seed": scenario.seed,
+        "passed": passed,
+        "wall_time_s": wall_s,
+        "vehicles": {
+            name: {
+                "passed": result.passed,
+                "system_id": int(placements[name].scenario.autopilot_params().get_int("MAV_SYS_ID")),
+                "home_offset_m": list(placements[name].offset),
+                "criteria": [v.as_dict() for v in result.verdicts],
+                "error": result.error,
+                "failure": result.failure,
+                "summary": f"{name}/summary.json",
+                "report": f"{name}/report.md",
+            }
+            for name, result in results.items()
+        },
+    })
+
+
+def fleet_markdown(scenario: Scenario, document: dict[str, Any]) -> str:
+    """The fleet's report.md: one line per vehicle, each pointing to its own report."""
+    lines = [f"# {scenario.name}: {'PASS' if document['passed'] else 'FAIL'}", ""]
+    if scenario.description:
+        lines += [scenario.description.strip(), ""]
+    lines += [
+        f"- {len(document['vehicles'])} vehicles in mode `sitl`, seed {scenario.seed}, scenario file "
+        f"`{scenario.source}`, {_fmt(document['wall_time_s'])} s of wall time",
+        "",
+        "| vehicle | system id | home (north, east m) | result | failed criteria | report |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, v in document["vehicles"].items():
+        failed = ", ".join(c["name"] for c in v["criteria"] if not c["passed"]) or "-"
+        offset = ", ".join(_fmt(x) for x in v["home_offset_m"])
+        lines.append(f"| {name} | {v['system_id']} | {offset} | {'pass' if v['passed'] else '**FAIL**'} "
+                     f"| {failed} | [{v['report']}]({v['report']}) |")
+    return "\n".join(lines) + "\n"
+
+
 def write_json(document: dict[str, Any], path: Path) -> Path:
     path.write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     return path

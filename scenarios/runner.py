@@ -133,6 +133,12 @@ def run(
     else:
         ticker = None
     started = time.monotonic()
+    if scenario.vehicles:
+        try:
+            return _run_fleet(scenario, out, speed, ticker, plots, started)
+        finally:
+            if indicator is not None:
+                indicator.close()
     extra: dict = {}
     paths: dict[str, Path] = {}
     try:
@@ -149,7 +155,12 @@ def run(
     finally:
         if indicator is not None:
             indicator.close()
-    wall = time.monotonic() - started
+    return _write_up(scenario, mode, outcome, out, plots, time.monotonic() - started, extra, paths)
+
+
+def _write_up(scenario: Scenario, mode: str, outcome, out: Path, plots: bool | None, wall: float,
+              extra: dict, paths: dict[str, Path]) -> Result:
+    """Judge one vehicle's flight and write its files (timeseries.csv, figures, summary.json, report.md)."""
     rec, timeline = outcome.recording, outcome.timeline
     names = judge.criterion_names(scenario.criteria)
     windows = timeline.windows()
@@ -218,8 +229,85 @@ def run(
     )
 
 
-def describe(result: Result) -> str:
+@dataclass
+class FleetResult:
+    """A fleet's run: one Result per vehicle (files in OUT/<vehicle>/), and the fleet's verdict."""
+
+    scenario: Scenario
+    mode: str
+    passed: bool
+    vehicles: dict[str, Result]
+    out_dir: Path
+    paths: dict[str, Path] = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def verdicts(self) -> list[judge.Verdict]:
+        """Every vehicle's criteria, named `<vehicle>.<criterion>`."""
+        return [dataclasses.replace(v, name=f"{name}.{v.name}")
+                for name, result in self.vehicles.items() for v in result.verdicts]
+
+    @property
+    def metrics(self) -> dict[str, float]:
+        return {f"{name}.{k}": v for name, result in self.vehicles.items() for k, v in result.metrics.items()}
+
+    @property
+    def error(self) -> str:
+        return "; ".join(f"{name}: {r.error}" for name, r in self.vehicles.items() if r.error)
+
+    @property
+    def failure(self) -> str:
+        return "; ".join(f"{name}: {r.failure}" for name, r in self.vehicles.items() if r.failure)
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.passed else 1
+
+    def verdict(self, name: str) -> judge.Verdict:
+        for v in self.verdicts:
+            if v.name == name:
+                return v
+        raise KeyError(f"no criterion named {name!r}; criteria: {[v.name for v in self.verdicts]}")
+
+
+def _run_fleet(scenario: Scenario, out: Path, speed: float | None, ticker: Callable[[float], None] | None,
+               plots: bool | None, started: float) -> FleetResult:
+    """Every vehicle at once on the sitl stack; each judged on its own criteria, into OUT/<vehicle>/."""
+    if scenario.mode != "sitl":
+        raise ValueError("several vehicles ([[vehicles]]) fly in mode 'sitl' only")
+    from scenarios.sitl_run import run_fleet
+
+    dirs = [out / v.name for v in scenario.vehicles]
+    for d in dirs:
+        d.mkdir(parents=True, exist_ok=True)
+    pairs = [(v.scenario, d) for v, d in zip(scenario.vehicles, dirs, strict=True)]
+    outcomes = run_fleet(pairs, speed, ticker)
+    wall = time.monotonic() - started
+    results = {
+        v.name: _write_up(v.scenario, "sitl", outcome, d, plots, wall, outcome.extra, dict(outcome.paths))
+        for v, outcome, d in zip(scenario.vehicles, outcomes, dirs, strict=True)
+    }
+    passed = all(r.passed for r in results.values())
+    paths = {"summary": out / "summary.json", "report": out / "report.md"}
+    document = report.fleet_summary(scenario, passed, results, wall)
+    report.write_json(document, paths["summary"])
+    paths["report"].write_text(report.fleet_markdown(scenario, document), encoding="utf-8")
+    verdict = "PASS" if passed else "FAIL"
+    log.info("%s (fleet of %d): %s in %.1f s", scenario.name, len(results), verdict, wall)
+    return FleetResult(scenario, "sitl", passed, results, out, paths, document)
+
+
+def describe(result: Result | FleetResult) -> str:
     """A few lines for the terminal: the verdict and each criterion."""
+    if isinstance(result, FleetResult):
+        lines = [f"{result.scenario.name} (sitl, {len(result.vehicles)} vehicles): "
+                 f"{'PASS' if result.passed else 'FAIL'}"]
+        for name, vehicle in result.vehicles.items():
+            own = describe(vehicle).splitlines()  # its verdict, its criteria, its report
+            lines.append(f"  {name}: {'PASS' if vehicle.passed else 'FAIL'}")
+            lines += ["  " + line for line in own[1:-1]]
+        lines.append(f"  report: {result.paths.get('report')}")
+        return "\n".join(lines)
     lines = [f"{result.scenario.name} ({result.mode}): {'PASS' if result.passed else 'FAIL'}"]
     for v in result.verdicts:
         measured = v.measured

@@ -241,7 +241,8 @@ class VehicleRun:
         self.done = False
         self.missing = 0
         ports = self.stack.ports
-        self.gcs = GroundStation(ports.gcs, ports.autopilot_gcs, out_dir / "flight.tlog")
+        self.gcs = GroundStation(ports.gcs, ports.autopilot_gcs, out_dir / "flight.tlog",
+                                 system_id=params.get_int("MAV_SYS_ID"))
         self.gate = HilGate(self.stack.ports.gate, self.stack.ports.sim)
         self.feed: TruthFeed | None = None
         self.pilot: SitlPilot | None = None

@@ -517,7 +517,8 @@ def _fleet(data: Mapping[str, Any], source: str) -> tuple[FleetVehicle, ...]:
             raise ScenarioError(f"{prefix}name", f"vehicle names must be unique, {name!r} is taken")
         north, east = vector(entry.get("offset", [0.0, i * spacing]), f"{prefix}offset", 2)
         own = {**shared, "name": f"{data['name']} {name}", "vehicle_name": name,
-               "params": {**shared_params, **table(entry.get("params", {}), f"{prefix}params")}}
+               "params": {**shared_params, "MAV_SYS_ID": i + 1,  # as PX4 numbers instance i
+                          **table(entry.get("params", {}), f"{prefix}params")}}
         own.update({k: copy.deepcopy(entry[k]) for k in PER_VEHICLE if k in entry})
         try:
             single = Scenario._from_dict(own, source)

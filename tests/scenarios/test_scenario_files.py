@@ -124,11 +124,13 @@ def test_every_library_file_is_valid() -> None:
         "anchored_winch",
         "motor_failure",
         "tether_snag",
+        "two_vehicles",
     } <= names
     for path in files:
         scenario = Scenario.load(path)
         assert scenario.name == path.stem
-        assert scenario.criteria, f"{path.name} has no acceptance criteria"
+        singles = [v.scenario for v in scenario.vehicles] or [scenario]  # a fleet: each vehicle's own
+        assert all(s.criteria for s in singles), f"{path.name} has no acceptance criteria"
 
 
 def test_a_scenario_built_in_code_is_checked_the_same_way() -> None:
