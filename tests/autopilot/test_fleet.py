@@ -133,9 +133,11 @@ class TruthCollector:
         self.session.close()
 
 
-def up(*args: str) -> subprocess.Popen:
+def up(*args: str, fast: bool = True) -> subprocess.Popen:
+    """`tethersim up ARGS`; `fast`: lockstep as fast as it goes and no dashboard (the free-port tests)."""
+    extra = ["--speed", "0", "--no-dashboard"] if fast else []
     return subprocess.Popen(
-        [sys.executable, "-m", "scenarios.cli", "up", "--speed", "0", "--no-dashboard", *args],
+        [sys.executable, "-m", "scenarios.cli", "up", *extra, *args],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
 
@@ -249,10 +251,11 @@ def test_two_vehicles_fly_at_once_from_one_ground_station_on_free_ports():
 
 
 def test_two_vehicles_on_the_real_default_ports():
-    """As PX4 numbers them: simulators on 4560 and 4561, both GCS links to 14550, API links 14540/14541."""
+    """The README's `tethersim up --vehicles 2`, as written: simulators on 4560 and 4561, both GCS links
+    to 14550 (where pymavlink listens, as QGroundControl does), API links to 14540 and 14541."""
     with open(DEFAULT_PORTS_LOCK, "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # another helper's default-port test waits for us, and we for it
-        proc = up("--vehicles", "2")
+        proc = up("--vehicles", "2", fast=False)
         gcs = FleetGcs("udpin:0.0.0.0:14550")
         api = FleetGcs("udpin:0.0.0.0:14541")  # where instance 1's API link sends (MAVSDK)
         collector = TruthCollector("tcp/127.0.0.1:7447")
