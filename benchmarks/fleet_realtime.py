@@ -4,8 +4,9 @@ Why: every vehicle is three processes (physics server, autopilot, mirror) on a m
 cores, so at some N the servers can no longer keep the wall clock and their real-time factor falls
 below 1. For each N the whole stack starts on free ports (no dashboard), warms up, and then for
 --seconds of wall time the script listens to every vehicle's truth on Zenoh: the real-time factor of
-vehicle k is its simulated time advanced over the wall time elapsed, and the server's own pacing
-counters (late frames) come with the samples. The vehicles stand landed and disarmed (the physics,
+vehicle k is its simulated time advanced over the wall time elapsed, and the server's
+own real-time factor (over its last wall second, by its own clock) is averaged beside it as a
+cross-check of the receive times. The vehicles stand landed and disarmed (the physics,
 sensors, autopilot and telemetry all run at their full rates either way). The machine's load average
 is recorded beside the figures: on a shared machine they are pessimistic.
 
@@ -58,12 +59,14 @@ def free_base(count: int, kind: int) -> int:
 
 
 class Clocks:
-    """Per vehicle: (wall time, simulated time, late frames) of the first and latest truth sample."""
+    """Per vehicle: (wall time, simulated time, late frames) of the first and latest truth sample, and
+    the server's own real-time factors (each over its last wall second, by its own clock)."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.first: dict[str, tuple[float, float, int]] = {}
         self.last: dict[str, tuple[float, float, int]] = {}
+        self.reported: dict[str, list[float]] = {}
         self.recording = False
 
     def on_sample(self, sample: zenoh.Sample) -> None:
@@ -74,10 +77,15 @@ class Clocks:
         if truth.get("status") != "running":
             return
         vehicle = str(sample.key_expr).split("/")[1]
-        point = (wall, float(truth["time"]), int(truth.get("pacing", {}).get("late_frames", 0)))
+        pacing = truth.get("pacing", {})
+        point = (wall, float(truth["time"]), int(pacing.get("late_frames", 0)))
         with self.lock:
             self.first.setdefault(vehicle, point)
             self.last[vehicle] = point
+            factors = self.reported.setdefault(vehicle, [])
+            reported = pacing.get("real_time_factor")
+            if isinstance(reported, (int, float)) and (not factors or factors[-1] != reported):
+                factors.append(float(reported))
 
 
 def measure(count: int, seconds: float, warmup: float) -> dict:
@@ -104,11 +112,13 @@ def measure(count: int, seconds: float, warmup: float) -> dict:
         with clocks.lock:
             clocks.first.clear()
             clocks.last.clear()
+            clocks.reported.clear()
         load_before = os.getloadavg()
         time.sleep(seconds)
         load_after = os.getloadavg()
         with clocks.lock:
             first, last = dict(clocks.first), dict(clocks.last)
+            reported = {k: list(v) for k, v in clocks.reported.items()}
     finally:
         subscriber.undeclare()
         session.close()
@@ -118,14 +128,16 @@ def measure(count: int, seconds: float, warmup: float) -> dict:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-    factors, late = {}, {}
+    factors, late, server = {}, {}, {}
     for vehicle in sorted(last):
         (w0, s0, l0), (w1, s1, l1) = first[vehicle], last[vehicle]
         factors[vehicle] = (s1 - s0) / (w1 - w0) if w1 > w0 else 0.0
         late[vehicle] = l1 - l0
+        values = reported.get(vehicle, [])
+        server[vehicle] = sum(values) / len(values) if values else 0.0
     return {"vehicles": count, "heard": len(last), "real_time_factor": factors, "late_frames": late,
-            "min_factor": min(factors.values(), default=0.0), "load_before": load_before,
-            "load_after": load_after}
+            "server_factor": server, "min_factor": min(factors.values(), default=0.0),
+            "load_before": load_before, "load_after": load_after}
 
 
 def main() -> int:
@@ -142,8 +154,9 @@ def main() -> int:
         rows.append(row)
         keeps = row["heard"] == count and row["min_factor"] >= REAL_TIME
         factors = " ".join(f"{v:.3f}" for v in row["real_time_factor"].values())
-        print(f"N = {count}: real-time factor per vehicle {factors} (min {row['min_factor']:.3f}), late "
-              f"frames {sum(row['late_frames'].values())}, load {row['load_before'][0]:.2f} -> "
+        servers = " ".join(f"{v:.3f}" for v in row["server_factor"].values())
+        print(f"N = {count}: real-time factor per vehicle {factors} (min {row['min_factor']:.3f}; "
+              f"the servers' own {servers}), load {row['load_before'][0]:.2f} -> "
               f"{row['load_after'][0]:.2f}: {'real time' if keeps else 'BEHIND'}", flush=True)
     kept = [r["vehicles"] for r in rows if r["heard"] == r["vehicles"] and r["min_factor"] >= REAL_TIME]
     print(f"vehicles at real time (factor >= {REAL_TIME}): up to {max(kept, default=0)} of those tried")
