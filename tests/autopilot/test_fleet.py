@@ -222,6 +222,19 @@ def check_fleet(gcs: FleetGcs, zenoh: TruthCollector, spacing: float) -> None:
     assert truth_east == pytest.approx(spacing, abs=2.0)  # homes 5 m apart, each vehicle near its own
 
 
+def land_only(gcs: FleetGcs, system: int, other: int) -> None:
+    """A command addressed to one system id changes that vehicle only: it lands, the other holds."""
+    loiter, land = (4 << 16) | (3 << 24), (4 << 16) | (6 << 24)
+    ack = gcs.command(system, M.MAV_CMD_DO_SET_MODE, 1, 4, 6)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    gcs.wait(system, "HEARTBEAT", lambda m: m.custom_mode == land, 30.0, "AUTO.LAND")
+    for _ in range(3):  # the next heartbeats of the other vehicle: still holding, in the air
+        beat = gcs.wait(other, "HEARTBEAT", lambda m: True, 10.0, "heartbeat")
+        assert beat.custom_mode == loiter, beat
+    assert gcs.latest[(other, "GLOBAL_POSITION_INT")].relative_alt > 2000
+
+
+
 def test_two_vehicles_fly_at_once_from_one_ground_station_on_free_ports():
     qgc = free_port()
     zenoh = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
@@ -244,6 +257,7 @@ def test_two_vehicles_fly_at_once_from_one_ground_station_on_free_ports():
             while time.monotonic() < deadline and not any(pattern.search(line) for line in lines[-10:]):
                 time.sleep(0.2)
             assert any(pattern.search(line) for line in lines[-10:]), lines[-5:]
+            land_only(gcs, 2, 1)
     finally:
         collector.close()
         gcs.close()
