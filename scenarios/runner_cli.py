@@ -132,10 +132,10 @@ def _check(files: list[str]) -> int:
     for name in files:
         try:
             s = _load(name)
-            print(
-                f"{resolve(name)}: ok ({s.name}, mode {s.mode}, {len(s.steps)} steps, "
-                f"{len(s.criteria)} criteria)"
-            )
+            contents = f"{len(s.steps)} steps, {len(s.criteria)} criteria"
+            if s.vehicles:
+                contents = f"{len(s.vehicles)} vehicles"
+            print(f"{resolve(name)}: ok ({s.name}, mode {s.mode}, {contents})")
         except ScenarioError as exc:
             print(str(exc), file=sys.stderr)
             status = 2

@@ -661,6 +661,8 @@ class Scenario:
     def _check(self) -> None:
         if not self.name.strip():
             raise ScenarioError("name", "expected a non-empty string")
+        if self.vehicles and self.mode != "sitl":
+            raise ScenarioError("mode", "several vehicles ([[vehicles]]) fly in mode 'sitl' only")
         self.sim_config()  # the physics sections, by the physics server's own rules
         self.autopilot_params()
         names = [s.name for s in self.steps if s.name]
