@@ -9,6 +9,7 @@ defaults (14550, 4560/4561, 7447) under the machine-wide default-port lock.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import fcntl
 import json
@@ -235,13 +236,26 @@ def land_only(gcs: FleetGcs, system: int, other: int) -> None:
 
 
 
+async def mavsdk_system_id(port: int) -> int:
+    """The system id of the autopilot MAVSDK finds on `udpin://0.0.0.0:PORT` (an API link's remote)."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(f"udpin://0.0.0.0:{port}")
+        drone = await mavsdk.first_autopilot(timeout_s=30.0)
+        assert drone is not None, f"MAVSDK found no autopilot on {port}"
+        return await drone.get_system_id()
+
+
 def test_two_vehicles_fly_at_once_from_one_ground_station_on_free_ports():
     qgc = free_port()
     zenoh = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+    mavsdk = free_port_block(2)
     proc = up("--vehicles", "2", "--spacing", "5",
               "--sim-port", str(free_port_block(2, socket.SOCK_STREAM)),
               "--gcs-port", str(free_port_block(2)), "--qgc-port", str(qgc),
-              "--api-port", str(free_port_block(2)), "--mavsdk-port", str(free_port_block(2)),
+              "--api-port", str(free_port_block(2)), "--mavsdk-port", str(mavsdk),
               "--zenoh", zenoh, "--status-interval", "1")
     gcs = FleetGcs(f"udpin:127.0.0.1:{qgc}")
     collector = TruthCollector(zenoh)
@@ -258,6 +272,8 @@ def test_two_vehicles_fly_at_once_from_one_ground_station_on_free_ports():
                 time.sleep(0.2)
             assert any(pattern.search(line) for line in lines[-10:]), lines[-5:]
             land_only(gcs, 2, 1)
+            # Each API link sends to its own port, 14540 + i as PX4's: MAVSDK there finds that vehicle.
+            assert asyncio.run(mavsdk_system_id(mavsdk + 1)) == 2
     finally:
         collector.close()
         gcs.close()
@@ -271,15 +287,12 @@ def test_two_vehicles_on_the_real_default_ports():
         fcntl.flock(lock, fcntl.LOCK_EX)  # another helper's default-port test waits for us, and we for it
         proc = up("--vehicles", "2", fast=False)
         gcs = FleetGcs("udpin:0.0.0.0:14550")
-        api = FleetGcs("udpin:0.0.0.0:14541")  # where instance 1's API link sends (MAVSDK)
         collector = TruthCollector("tcp/127.0.0.1:7447")
         try:
             with running(proc):
                 check_fleet(gcs, collector, 5.0)
-                beat = api.wait(2, "HEARTBEAT", lambda m: True, 30.0, "heartbeat on 14541")
-                assert beat.get_srcSystem() == 2
+                assert asyncio.run(mavsdk_system_id(14541)) == 2  # instance 1's API link, for MAVSDK
         finally:
             collector.close()
-            api.close()
             gcs.close()
     assert proc.returncode == 0

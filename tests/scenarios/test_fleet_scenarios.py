@@ -138,3 +138,9 @@ def test_the_library_two_vehicle_scenario_flies_and_passes(tmp_path: Path) -> No
     assert max(abs(a - b) for a, b in later) < 1e-9
     same_instant = [(wind["drone1"][t], w) for t, w in wind["drone2"].items() if t in wind["drone1"]]
     assert max(abs(a - b) for a, b in same_instant) > 0.05  # not the same air at the same instant
+
+
+def test_a_fleet_asked_to_fly_in_direct_mode_is_refused_before_anything_runs(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match="mode 'sitl' only"):
+        run(Scenario.load(TWO), tmp_path / "out", mode="direct", progress=False)
+    assert not (tmp_path / "out" / "drone1").exists()
