@@ -2,13 +2,13 @@
 
 Why: every vehicle is three processes (physics server, autopilot, mirror) on a machine with a few
 cores, so at some N the servers can no longer keep the wall clock and their real-time factor falls
-below 1. For each N the whole stack starts on free ports (no dashboard), warms up, and then for
---seconds of wall time the script listens to every vehicle's truth on Zenoh: the real-time factor of
-vehicle k is its simulated time advanced over the wall time elapsed, and the server's
-own real-time factor (over its last wall second, by its own clock) is averaged beside it as a
-cross-check of the receive times. The vehicles stand landed and disarmed (the physics,
-sensors, autopilot and telemetry all run at their full rates either way). The machine's load average
-is recorded beside the figures: on a shared machine they are pessimistic.
+below 1. For each N the whole stack starts on free ports (no dashboard, no Foxglove server), warms
+up, and then for --seconds of wall time the script listens to every vehicle's truth on Zenoh: the
+real-time factor of vehicle k is its simulated time advanced over the wall time elapsed, and the
+server's own real-time factor (over its last wall second, by its own clock) is averaged beside it
+as a cross-check of the receive times. The vehicles stand landed and disarmed (the physics,
+sensors, autopilot and telemetry all run at their full rates either way). The machine's load
+average is recorded beside the figures: on a shared machine they are pessimistic.
 
 Run:  .venv/bin/python benchmarks/fleet_realtime.py [--vehicles 1 2 3] [--seconds 10] [--warmup 8]
                                                     [--json FILE]
@@ -92,7 +92,7 @@ def measure(count: int, seconds: float, warmup: float) -> dict:
     zenoh_port = free_base(1, socket.SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     argv = [sys.executable, "-m", "scenarios.cli", "up", "--vehicles", str(count), "--speed", "1",
-            "--no-dashboard", "--zenoh", endpoint, "--status-interval", "5",
+            "--no-dashboard", "--no-foxglove", "--zenoh", endpoint, "--status-interval", "5",
             "--sim-port", str(free_base(count, socket.SOCK_STREAM)),
             "--gcs-port", str(free_base(count, socket.SOCK_DGRAM)),
             "--qgc-port", str(free_base(1, socket.SOCK_DGRAM)),

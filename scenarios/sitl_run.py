@@ -50,6 +50,7 @@ class SitlRun:
     events: list[tuple[float, str]] = field(default_factory=list)
     extra: dict = field(default_factory=dict)
     paths: dict[str, Path] = field(default_factory=dict)
+    mavlink: list[tuple[int, float, bytes]] = field(default_factory=list)  # GroundStation.stamped
 
 
 def next_due(due_us: int, interval_us: int, now_us: int) -> int:
@@ -449,7 +450,9 @@ class VehicleRun:
         if self.missing:
             log.warning("%d truth samples did not arrive: the time series has gaps", self.missing)
         events = list(self.timeline.events)
-        return SitlRun(recording, self.timeline, self.error, server.rates.truth_hz, events, extra, paths)
+        return SitlRun(
+            recording, self.timeline, self.error, server.rates.truth_hz, events, extra, paths, gcs.stamped
+        )
 
 
 def run_sitl(

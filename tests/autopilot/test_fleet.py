@@ -136,7 +136,7 @@ class TruthCollector:
 
 def up(*args: str, fast: bool = True) -> subprocess.Popen:
     """`tethersim up ARGS`; `fast`: lockstep as fast as it goes and no dashboard (the free-port tests)."""
-    extra = ["--speed", "0", "--no-dashboard"] if fast else []
+    extra = ["--speed", "0", "--no-dashboard", "--no-foxglove"] if fast else []
     return subprocess.Popen(
         [sys.executable, "-m", "scenarios.cli", "up", *extra, *args],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

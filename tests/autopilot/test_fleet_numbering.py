@@ -39,7 +39,8 @@ def test_one_vehicle_starts_exactly_what_it_started_before_fleets() -> None:
 
 
 def test_the_second_vehicle_is_instance_1_on_the_first_ones_zenoh_network() -> None:
-    args = launcher.build_parser().parse_args(["--vehicles", "2", "--spacing", "7.5", "--no-dashboard"])
+    args = launcher.build_parser().parse_args(["--vehicles", "2", "--spacing", "7.5", "--no-dashboard",
+                                                    "--no-foxglove"])
     children = dict(launcher.child_commands(args))
     assert sorted(children) == sorted(f"{kind} drone{i}" for i in (1, 2)
                                       for kind in ("physics server", "autopilot", "telemetry mirror"))

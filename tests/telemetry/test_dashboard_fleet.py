@@ -104,7 +104,8 @@ def test_choose_the_second_vehicle_and_see_its_data_redrawing_only_what_changed(
          "--gcs-port", str(consecutive_free(2, socket.SOCK_DGRAM)), "--qgc-port", str(qgc),
          "--api-port", str(consecutive_free(2, socket.SOCK_DGRAM)),
          "--mavsdk-port", str(consecutive_free(2, socket.SOCK_DGRAM)),
-         "--zenoh", f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}", "--dashboard-port", str(http)],
+         "--zenoh", f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}", "--dashboard-port", str(http),
+         "--no-foxglove"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{qgc}", source_system=255, source_component=190)
     errors: list[str] = []
