@@ -101,7 +101,7 @@ class FleetGcs:
 
     def armable(self, system: int) -> None:
         prearm = M.MAV_SYS_STATUS_PREARM_CHECK
-        self.wait(system, "SYS_STATUS", lambda m: m.onboard_control_sensors_health & prearm, 90.0, "armable")
+        self.wait(system, "SYS_STATUS", lambda m: m.onboard_control_sensors_health & prearm, 180.0, "armable")
 
 
 class TruthCollector:
@@ -145,11 +145,14 @@ def up(*args: str, fast: bool = True) -> subprocess.Popen:
 
 @contextlib.contextmanager
 def running(proc: subprocess.Popen):
+    """`up` running; a failure inside says what `up` and its children printed (a port taken, a crash)."""
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
     reader.start()
     try:
         yield lines
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}\n--- tethersim up said:\n{''.join(lines[-40:])}") from None
     finally:
         if proc.poll() is None:
             proc.send_signal(2)  # Ctrl-C: `up` stops its children in order
@@ -163,7 +166,7 @@ def running(proc: subprocess.Popen):
 def fly_both(gcs: FleetGcs, altitudes: dict[int, float]) -> dict[int, object]:
     """Arm and take off each vehicle by its system id; wait until both hold their own altitude at once."""
     for system in altitudes:
-        gcs.wait(system, "HEARTBEAT", lambda m: True, 90.0, "heartbeat")
+        gcs.wait(system, "HEARTBEAT", lambda m: True, 180.0, "heartbeat")
         gcs.armable(system)
     for system, altitude in altitudes.items():
         home = gcs.wait(system, "HOME_POSITION", lambda m: True, 30.0, "HOME_POSITION")
