@@ -4,7 +4,8 @@ The last link runs from node n-1 to the drum node n (the node the anchor segment
 Its length l(t) is part of the state with its rate l-dot; the winch sets l-ddot, held over a step like
 the thrust. Every other link keeps the length `ReelParams.link_length`. The last link's cable is lumped
 at its inboard end, node n-1, which moves with the span (so paid-out cable joins it at the drum rim's
-velocity, -l-dot q_n, without an axial jolt), except a fixed stub at the drum node. When l grows past
+velocity, -l-dot q_n, without an axial jolt); the drum node is the fairlead, a fixed mass that is not
+cable. When l grows past
 `longest` the span splits off a link of `link_length` at node n-1; when it shrinks below `shortest` node
 n-1 is taken out and the span reaches from node n-2. docs/physics.md, section 8, derives the equations,
 the mass flux, the energy balance and the events.
@@ -18,24 +19,30 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle_model import dynamics
+from vehicle_model import dynamics, initial
 from vehicle_model import forces as F
 from vehicle_model.model import TetheredMulticopter, diverged
 from vehicle_model.params import Environment, TetherParams, VehicleParams
 from vehicle_model.state import State
 
+_NO_DRUM = np.zeros(5)  # l-ddot is prescribed
+
 
 @dataclass(frozen=True)
 class ReelParams:
-    """Cable on the drum: linear density, the length of the links it is cut into, the event bounds."""
+    """Cable on the drum: linear density, the length of the links it is cut into, the event bounds, and
+    the fairlead the drum node stands for (the cable's exit, held by the anchor segment: not cable)."""
 
     linear_density: float = 0.25  # kg/m
     link_length: float = 0.4  # m, every link but the last
     shortest: float = 0.25  # fraction of link_length: below it the last link merges with its neighbour
     longest: float = 1.5  # fraction of link_length: above it the last link splits off a full link
+    # kg, the drum node. It must not be light: the last joint's damper and the anchor segment act on it
+    # over the short span, at rates c / (m l^2) and sqrt(k / m) that the 1 ms step must resolve.
+    fairlead_mass: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("linear_density", "link_length", "shortest", "longest"):
+        for name in ("linear_density", "link_length", "shortest", "longest", "fairlead_mass"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
                     or value <= 0.0:
@@ -45,15 +52,6 @@ class ReelParams:
             # must lie strictly inside (shortest, longest), or one event would trigger the next.
             raise ValueError(f"ReelParams.longest - shortest must exceed 1 (got {self.longest} - "
                              f"{self.shortest}): a split or merge would immediately undo itself")
-
-    @property
-    def drum_stub(self) -> float:
-        """Length of cable lumped at the drum node (m): half the shortest span."""
-        return 0.5 * self.shortest * self.link_length
-
-    @property
-    def drum_mass(self) -> float:
-        return self.linear_density * self.drum_stub
 
 
 class ReelingTether:
@@ -91,9 +89,8 @@ class ReelingTether:
         return links, last
 
     def span_base(self, links: int) -> float:
-        """Mass of node n-1 minus density x l: its own link's cable (or the vehicle) less the drum stub."""
-        own = self.vehicle.mass if links == 1 else self.reel.linear_density * self.reel.link_length
-        return own - self.reel.drum_mass
+        """Mass of node n-1 minus density x l: its own link's cable, or the vehicle."""
+        return self.vehicle.mass if links == 1 else self.reel.linear_density * self.reel.link_length
 
     def span_mass(self, links: int, last: float) -> float:
         """Mass of node n-1 (kg), evaluated exactly as the compiled step does."""
@@ -105,7 +102,7 @@ class ReelingTether:
         lengths = np.full(links, r.link_length)
         lengths[-1] = last
         masses = np.full(links, r.linear_density * r.link_length)
-        masses[-1] = r.drum_mass
+        masses[-1] = r.fairlead_mass
         vehicle = self.vehicle
         if links == 1:
             vehicle = dataclasses.replace(vehicle, mass=self.span_mass(1, last))
@@ -137,13 +134,23 @@ class ReelingTether:
         return State(s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
                      s.time, reel=(float(last), float(rate)))
 
+    def landed(self, deployed: float, position_ne: tuple[float, float] = (0.0, 0.0)) -> State:
+        """The vehicle on its gear with `deployed` m of cable laid on the ground in an arc to the drum."""
+        links, last = self.layout(deployed)
+        return self.start(initial.landed(self.exact_model(links, last), np.asarray(position_ne, float)), last)
+
+    def hanging(self, deployed: float, position: np.ndarray) -> State:
+        """The vehicle level at `position` with `deployed` m hanging straight down, at rest."""
+        links, last = self.layout(deployed)
+        return self.start(initial.hanging(self.exact_model(links, last), np.asarray(position, float)), last)
+
     def deployed_length(self, s: State) -> float:
         """Cable between the vehicle and the drum (m)."""
         return (s.links - 1) * self.reel.link_length + s.reel_length
 
     def tether_mass(self, s: State) -> float:
         """Mass of the deployed cable (kg): linear density x deployed length, lumped on the nodes."""
-        return float(np.sum(self.model_of(s).node_mass)) - self.vehicle.mass
+        return float(np.sum(self.model_of(s).node_mass)) - self.vehicle.mass - self.reel.fairlead_mass
 
     def momentum(self, s: State) -> np.ndarray:
         """Linear momentum of vehicle and tether (kg m/s, NED)."""
@@ -155,35 +162,66 @@ class ReelingTether:
         return self.model_of(s).energy(s)
 
     def power(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
-              reel_acceleration: float = 0.0) -> dict:
+              reel_acceleration: float = 0.0, drum_compliance: float = 0.0) -> dict:
         """The winch's power terms at s (W): what makes d(energy)/dt besides thrust, drag and dampers.
 
         winch: -t_n l-dot, the tension's work on the drum. inflow: energy the cable brings along,
         m-dot (|u|^2 / 2 - g z_{n-1}) with u the rim velocity paying out, node n-1's own velocity reeling
-        in. joining: m-dot |u - v_{n-1}|^2 / 2, lost as paid-out cable takes up the span's motion.
+        in. joining: m-dot |u - v_{n-1}|^2 / 2, lost as paid-out cable takes up the span's motion;
+        drum_joining: the same loss on the drum's side as reeled-in cable takes up the rim's motion.
+        l_ddot: the last link's length acceleration (reel_acceleration + drum_compliance t_n).
         """
         m = self.model_of(s)
-        acc = m.accelerations(s, thrust, moment, reel_acceleration, self.reel.linear_density)
+        acc = m.accelerations(s, thrust, moment, reel_acceleration, self.reel.linear_density,
+                              drum_compliance)
         rate = s.reel_rate
         inflow_rate = self.reel.linear_density * rate
         n = s.links
         node = m.node_positions(s)[n - 1]
         v_in = m.node_velocities(s)[n - 1]
         g = self.environment.gravity
+        u = -rate * s.link_directions[-1]  # the rim's velocity
+        slip = 0.5 * abs(inflow_rate) * float((u - v_in) @ (u - v_in))
         if rate > 0.0:
-            u = -rate * s.link_directions[-1]
             inflow = inflow_rate * (0.5 * float(u @ u) - g * node[2])
-            joining = 0.5 * inflow_rate * float((u - v_in) @ (u - v_in))
+            joining, drum_joining = slip, 0.0
         else:
             inflow = inflow_rate * (0.5 * float(v_in @ v_in) - g * node[2])
-            joining = 0.0
-        return {"winch": -float(acc["tensions"][-1]) * rate, "inflow": inflow, "joining": joining,
-                "tension": float(acc["tensions"][-1])}
+            joining, drum_joining = 0.0, slip
+        tension = float(acc["tensions"][-1])
+        return {"winch": -tension * rate, "inflow": inflow, "joining": joining, "drum_joining": drum_joining,
+                "tension": tension, "l_ddot": reel_acceleration + drum_compliance * tension,
+                "gravity_of_inflow": -inflow_rate * g * node[2]}
+
+    def tension(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
+                reel_acceleration: float = 0.0, drum: np.ndarray | None = None) -> float:
+        """Tension of the last link t_n (N) at s: what a load cell at the drum reads (fast path)."""
+        n, last = s.links, s.reel_length
+        m = self.model(n)
+        links, mass = m._links.copy(), m.node_mass.copy()
+        links[n - 1, F.LINK_LENGTH] = last
+        links[n - 1, F.LINK_DRAG] = self._drag_per_length * last
+        mass[n - 1] = self.span_mass(n, last)
+        compliance, known = 0.0, float(reel_acceleration)
+        if drum is not None and drum[0] > 0.0:
+            inertia = drum[0] - drum[1] * last
+            compliance = drum[2] ** 2 / inertia
+            known = (drum[2] * drum[3] - drum[4] * s.reel_rate) / inertia
+        accel, d_omega, d_w, tension = np.empty((n + 1, 3)), np.empty(3), np.empty((n, 3)), np.empty(n)
+        dynamics.rates(s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
+                       float(thrust), np.zeros(3) if moment is None else np.asarray(moment, dtype=float),
+                       m.wind_at(s.time), links, mass, m._scalars, m._J, m._J_inv, m._gear, m._work, accel,
+                       d_omega, d_w, tension, True, s.reel_rate, known, self.reel.linear_density, compliance)
+        return float(tension[-1])
 
     # ----------------------------------------------------------------- dynamics
     def step(self, s: State, dt: float, thrust: float = 0.0, moment: np.ndarray | None = None,
-             reel_acceleration: float = 0.0) -> State:
-        """One RK4 step with l-ddot = reel_acceleration (m/s^2) held, then a split or merge if due."""
+             reel_acceleration: float = 0.0, drum: np.ndarray | None = None) -> State:
+        """One RK4 step with l-ddot = reel_acceleration (m/s^2) held, then a split or merge if due.
+
+        With `drum` (the five numbers vehicle_model.winch.Drum.kernel_terms gives), l-ddot comes from
+        the drum turned by the tension and its motor instead (docs/physics.md, section 9).
+        """
         if not s.reeling:
             raise ValueError("ReelingTether.step needs a reeling state (see ReelingTether.start)")
         moment = np.zeros(3) if moment is None else np.asarray(moment, dtype=float)
@@ -197,7 +235,7 @@ class ReelingTether:
         y, status, index = dynamics.rk4_step_reeling(
             s.flat, float(dt), float(thrust), moment, m.wind_at(s.time + 0.5 * dt), m._links, m.node_mass,
             m._scalars, m._J, m._J_inv, m._gear, float(reel_acceleration), self.reel.linear_density,
-            self.span_base(n), self._drag_per_length)
+            self.span_base(n), self._drag_per_length, _NO_DRUM if drum is None else drum)
         time = s.time + dt
         if status != dynamics.OK:
             raise diverged(status, index, time)
@@ -211,7 +249,7 @@ class ReelingTether:
         if s.reel_length < r.shortest * L:
             if s.links > 1:
                 return self.merge(s)
-            if s.reel_length <= r.drum_stub:
+            if s.reel_length <= 0.5 * r.shortest * L:
                 raise ValueError(f"the tether is reeled in to the drum at t = {s.time:.4f} s "
                                  f"({s.reel_length:.3f} m out): the winch must stop before")
         return s
@@ -265,7 +303,7 @@ def _restore_link_rates(Q: np.ndarray, lengths: np.ndarray, mass: np.ndarray, V:
     zeros = np.zeros((n, 3))
     impulse = np.zeros(n)
     dynamics.solve_tensions(Q, zeros, table, mass, momenta, zeros, np.zeros(n), np.zeros(n), np.zeros(n),
-                            np.zeros(n), impulse, True, float(rate))
+                            np.zeros(n), impulse, True, float(rate), 0.0)
     pushes = impulse[:, None] * Q
     change = np.zeros_like(V)
     change[:-1] += pushes

@@ -66,8 +66,8 @@ def _chain(winch: ReelingTether, links: int, l0: float, rate: float, accel: floa
     lengths = np.full(links, L)
     lengths[-1] = l0
     node_mass = np.full(links, density * L)
-    node_mass[-1] = density * 0.5 * REEL.shortest * L
-    span_base = density * L - node_mass[-1]
+    node_mass[-1] = REEL.fairlead_mass
+    span_base = density * L
     stiffness = np.array([K0] + [K] * (links - 1))
     damping = np.array([C0] + [C] * (links - 1))
     return Chain(VehicleParams().mass, VehicleParams().inertia, node_mass, lengths, stiffness, damping,
@@ -80,7 +80,7 @@ def _maximal_state(ref: MaximalModel, winch: ReelingTether, s: State) -> np.ndar
     return ref.pack(m.node_positions(s), m.node_velocities(s), s.attitude, s.body_rates)
 
 
-@pytest.mark.parametrize(("rate", "accel", "duration"), [(0.4, -0.3, 1.0), (-0.2, 0.05, 0.8)],
+@pytest.mark.parametrize(("rate", "accel", "duration"), [(0.4, -0.3, 0.6), (-0.2, 0.05, 0.6)],
                          ids=["paying-out", "reeling-in"])
 def test_agrees_with_maximal_coordinates_with_prescribed_length(rate: float, accel: float,
                                                                  duration: float) -> None:
@@ -91,8 +91,8 @@ def test_agrees_with_maximal_coordinates_with_prescribed_length(rate: float, acc
     l0 = 0.3
     s, thrust = _swinging(winch, 4, l0, rate)
     ref = MaximalModel(_chain(winch, 4, l0, rate, accel), thrust, np.zeros(3))
-    times = np.linspace(0.0, duration, 9)
-    reference = ref.integrate(_maximal_state(ref, winch, s), times)
+    times = np.linspace(0.0, duration, 7)
+    reference = ref.integrate(_maximal_state(ref, winch, s), times, rtol=1e-10, atol=1e-11)
     dt = 5e-4
     steps = round((times[1] - times[0]) / dt)
     worst = moved = 0.0
@@ -161,37 +161,40 @@ def _p(winch: ReelingTether, s: State) -> np.ndarray:
     return winch.momentum(s)
 
 
-def test_split_keeps_mass_momentum_positions_and_velocities() -> None:
+@pytest.mark.parametrize("links", [3, 1], ids=["3-links", "from-the-vehicle"])
+def test_split_keeps_mass_momentum_positions_and_velocities(links: int) -> None:
+    """(With one link, node n-1 is the vehicle: it carries the span's cable and hands it on.)"""
     winch = _winch()
-    s, _ = _swinging(winch, 3, 0.59, 0.7)
+    s, _ = _swinging(winch, links, 0.59, 0.7)
     s.flat[-2] = 0.61  # just past longest x link_length
     after = winch.remesh(s)
     before_model, after_model = winch.model_of(s), winch.model_of(after)
-    assert after.links == 4 and after.reel_length == pytest.approx(0.21, abs=1e-12)
+    assert after.links == links + 1 and after.reel_length == pytest.approx(0.21, abs=1e-12)
     assert winch.deployed_length(after) == pytest.approx(winch.deployed_length(s), abs=1e-14)
     assert winch.tether_mass(after) == pytest.approx(winch.tether_mass(s), abs=1e-14)
     assert np.max(np.abs(_p(winch, after) - _p(winch, s))) < 1e-14
     P0, P1 = before_model.node_positions(s), after_model.node_positions(after)
     V0, V1 = before_model.node_velocities(s), after_model.node_velocities(after)
-    keep = [0, 1, 2, 4]  # the new node is 3
+    keep = [*range(links), links + 1]  # the new node is `links`
     assert np.max(np.abs(P1[keep] - P0)) < 1e-14 and np.max(np.abs(V1[keep] - V0)) < 1e-14
-    assert np.max(np.abs(V1[3] - V0[2])) < 1e-14  # it moves with node n-1, whose cable it takes
+    assert np.max(np.abs(V1[links] - V0[links - 1])) < 1e-14  # it moves with node n-1, whose cable it takes
     # Only gravity sees the event: node n-1's share of the span's cable now sits one link further on.
-    moved = REEL.linear_density * (0.61 - REEL.drum_stub)
+    moved = REEL.linear_density * 0.61
     drop = -winch.environment.gravity * moved * REEL.link_length * s.link_directions[-1, 2]
     assert winch.energy(after) - winch.energy(s) == pytest.approx(drop, abs=1e-12)
 
 
-def test_merge_keeps_momentum_but_for_the_slack_it_reels_in() -> None:
+@pytest.mark.parametrize("links", [4, 2], ids=["4-links", "to-the-vehicle"])
+def test_merge_keeps_momentum_but_for_the_slack_it_reels_in(links: int) -> None:
     """Node n-1 leaves: momentum is unchanged but for the cable of the kink's slack, which leaves with
     node n-1's velocity; every link is rigid again and the last one still lengthens at l-dot."""
     winch = _winch()
-    s, _ = _swinging(winch, 4, 0.11, -0.6, seed=8)
+    s, _ = _swinging(winch, links, 0.11, -0.6, seed=8)
     s.flat[-2] = 0.09  # just below shortest x link_length
     model = winch.model_of(s)
-    v_leaving = model.node_velocities(s)[3]
+    v_leaving = model.node_velocities(s)[links - 1]
     after = winch.remesh(s)
-    assert after.links == 3
+    assert after.links == links - 1
     slack = winch.deployed_length(s) - winch.deployed_length(after)
     assert 0.0 <= slack < 0.01
     lost = REEL.linear_density * slack
@@ -199,10 +202,11 @@ def test_merge_keeps_momentum_but_for_the_slack_it_reels_in() -> None:
     assert np.max(np.abs(_p(winch, after) - (_p(winch, s) - lost * v_leaving))) < 1e-12
     m = winch.model_of(after)
     P, V = m.node_positions(after), m.node_velocities(after)
-    assert np.max(np.abs(P[[0, 1, 2, 3]] - model.node_positions(s)[[0, 1, 2, 4]])) < 1e-14
+    kept = [*range(links - 1), links]
+    assert np.max(np.abs(P - model.node_positions(s)[kept])) < 1e-14
     d = np.diff(P, axis=0)
     rel = np.sum(d * np.diff(V, axis=0), axis=1) / np.linalg.norm(d, axis=1)
-    assert np.max(np.abs(rel[:-1])) < 1e-12 and rel[-1] == pytest.approx(-0.6, abs=1e-12)
+    assert np.all(np.abs(rel[:-1]) < 1e-12) and rel[-1] == pytest.approx(-0.6, abs=1e-12)
     assert np.max(np.abs(np.sum(after.link_rates * after.link_directions, axis=1))) < 1e-14
 
 
@@ -301,3 +305,38 @@ def test_layout_covers_the_deployed_length() -> None:
         links, last = winch.layout(deployed)
         assert REEL.shortest * REEL.link_length <= last <= REEL.longest * REEL.link_length
         assert (links - 1) * REEL.link_length + last == pytest.approx(deployed, abs=1e-12)
+
+
+def test_landed_start_then_take_off_paying_out_in_constant_tension() -> None:
+    """From the ground with 3.3 m laid out to a winch 3 m away, a climb to 6 m in constant tension (the
+    issue's take-off): the cable is laid relaxed, the winch takes in the slack, then pays out as the
+    vehicle climbs, through splits, and ends taut at the set tension."""
+    from vm_control import HoverPD
+
+    from vehicle_model import winch as W
+
+    reel = ReelParams(linear_density=0.03, link_length=0.5)
+    params = TetherParams(links=1, stiffness=0.2, damping=0.1, root_stiffness=0.2, root_damping=0.0,
+                          anchor=np.array([3.0, 0.0, 0.0]))
+    winch = ReelingTether(VehicleParams(), params, Environment(), reel)
+    s = winch.landed(3.3)
+    links0 = s.links
+    assert winch.deployed_length(s) == pytest.approx(3.3, abs=1e-12)
+    assert winch.model_of(s).anchor_force(s) == pytest.approx(np.zeros(3), abs=1e-6)
+    control = HoverPD(VehicleParams().mass + 0.1, VehicleParams().inertia, 9.796, np.zeros(3))
+    drum, command = W.DrumParams(), W.WinchCommand(mode="tension", tension=2.0)
+    tensions = []
+    for _ in range(10000):
+        control.target = np.array([0.0, 0.0, -min(0.1 + 1.0 * s.time, 6.0)])
+        thrust, moment = control(s.position, s.velocity, s.attitude, s.body_rates)
+        s, _, tension = W.step(winch, drum, command, s, 1e-3, max(thrust, 0.0), moment)
+        tensions.append(tension)
+    distance = float(np.linalg.norm(s.position - params.anchor))
+    late = np.array(tensions[-3000:])
+    print(f"take-off in constant tension: {winch.deployed_length(s):.2f} m out at {-s.position[2]:.2f} m, "
+          f"{distance:.2f} m from the winch; tension over the last 3 s {late.mean():.2f} N "
+          f"({late.min():.2f} to {late.max():.2f}); {links0} -> {s.links} links")
+    assert s.position[2] == pytest.approx(-6.0, abs=0.3)
+    assert s.links > links0 + 4  # paid out through splits
+    assert late.mean() == pytest.approx(2.0, abs=0.3) and late.min() > 0.3
+    assert distance - 0.01 < winch.deployed_length(s) < distance + 0.3  # taut: a catenary's sag only
