@@ -271,10 +271,12 @@ class VehicleRun:
 
     # ---- the loop -------------------------------------------------------------------------------
     def stop_with(self, error: str) -> None:
-        """End this vehicle's run (an empty error: it ended as it should)."""
+        """End this vehicle's run (an empty error: it ended as it should); its processes stop now, so a
+        fleet's vehicles still flying get the machine."""
         if not self.done:
             self.done, self.error = True, error
             self._unregister()
+            self.codes = self.stack.stop()
 
     def tick(self) -> None:
         """Once per turn of the caller's loop: the wall-clock watchdogs."""
@@ -412,7 +414,8 @@ class VehicleRun:
     def finish(self) -> SitlRun:
         """Stop the stack and build the recording from the server's truth."""
         self._unregister()
-        self.codes = self.stack.stop()
+        if not self.done:
+            self.codes = self.stack.stop()
         gcs, gate = self.gcs, self.gate
         gcs.poll()
         gate.close()
