@@ -88,6 +88,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--no-zenoh", action="store_true", help="no Zenoh: no truth, no mirror, no dashboard")
     ap.add_argument("--config", help="physics server configuration (TOML; tethersim sim --print-config)")
+    ap.add_argument(
+        "--airframe",
+        choices=("iris",),
+        help="a known vehicle for both: the server's preset and the autopilot's parameter set (PX4's iris)",
+    )
     ap.add_argument("--vehicle", default="drone1", help="vehicle name in the Zenoh keys (default drone1)")
     ap.add_argument("--dashboard-port", type=int, default=8050, help="HTTP port of the live dashboard")
     ap.add_argument("--no-dashboard", action="store_true", help="do not start the web dashboard")
@@ -106,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--signing-key-file",
         help="MAVLink 2 signing key for the autopilot (64 hex digits); see docs/autopilot.md",
+    )
+    ap.add_argument(
+        "--log-dir", default="logs", help="the autopilot's ULog directory (DIR/YYYY-MM-DD/HH_MM_SS.ulg)"
     )
     ap.add_argument(
         "--vehicles",
@@ -139,6 +147,7 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     """(name, argv) of every process `up` starts, in start order."""
     python = [sys.executable, "-m", "scenarios.cli"]
     vehicles = fleet_of(args)
+    airframe = getattr(args, "airframe", None)
     children: list[tuple[str, list[str]]] = []
     for v in vehicles:
         suffix = "" if len(vehicles) == 1 else f" {v.name}"
@@ -146,9 +155,12 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
                "--seed", str(args.seed)]
         sim += ["--no-zenoh"] if args.no_zenoh else instance_zenoh(args, v)
         sim += ["--vehicle", v.name] + (["--config", args.config] if args.config else [])
+        sim += ["--preset", airframe] if airframe else []
         if v.index > 0:
             sim += ["--home-offset", "0", repr(v.east_m), "--instance", str(v.index),
                     "--run-dir", f"runs/sim/{v.name}"]
+        # Several autopilots arming in the same second would write the same ULog name: one folder each.
+        log_dir = args.log_dir if len(vehicles) == 1 else str(Path(args.log_dir) / v.name)
         autopilot = [
             *python,
             "autopilot",
@@ -164,9 +176,12 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
             str(v.api_local_port),
             "--api-remote",
             f"127.0.0.1:{v.api_remote_port}",
+            "--log-dir",
+            log_dir,
             "--log-level",
             "WARNING",
         ]
+        autopilot += ["--airframe", airframe] if airframe else []
         if len(vehicles) > 1:
             autopilot += ["--sysid", str(v.system_id)]
         children += [(f"physics server{suffix}", sim), (f"autopilot{suffix}", autopilot)]

@@ -14,6 +14,8 @@ stopped for good, status still served).
 
 from __future__ import annotations
 
+import dataclasses
+import datetime
 import gc
 import json
 import logging
@@ -30,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl import config as config_module
-from sitl import faults, sensors, truth, world
+from sitl import faults, magnetic, sensors, truth, utc, world
 from sitl.config import SimConfig
 from sitl.geodesy import Geodetic, LocalFrame
 from sitl.hil_link import HilLink, PollResult
@@ -106,7 +108,12 @@ class SimulationServer:
         generators = sensors.spawn_generators(config.seed, config.sensors.instance)
         noise_free = config.sensors.noise_free
         self.imu = sensors.Imu(config.sensors.imu, generators["imu"], rates.sensor_hz, noise_free)
-        self.mag = sensors.Magnetometer(config.sensors.mag, generators["mag"], noise_free)
+        # HIL_GPS.time_usec is UTC (PX4 copies it into its UTC time): the start epoch + simulation time.
+        start = config.sensors.gps.utc_start
+        self.utc_start = utc.parse_utc(start) if start else datetime.datetime.now(datetime.timezone.utc)
+        self.utc_start_usec = utc.epoch_usec(self.utc_start)
+        self.mag_config = self._magnetic_field(config)
+        self.mag = sensors.Magnetometer(self.mag_config, generators["mag"], noise_free)
         self.baro = sensors.Barometer(config.sensors.baro, generators["baro"], rates.sensor_hz, noise_free)
         self.gps = sensors.Gps(
             config.sensors.gps, generators["gps"], self.local, rates.gps_hz, rates.sensor_hz, noise_free
@@ -121,7 +128,9 @@ class SimulationServer:
         self.actuator_messages = 0
         self.last_frame_us = 0
         self.last_frame_wall = 0.0
-        self.stalled = False
+        self.stalled = False  # the last frame was stepped without the autopilot's answer
+        self.unanswered_frames = 0  # lockstep frames stepped on after the timeout, without an answer
+        self.unanswered_episodes = 0
         self.autopilot_heartbeats = 0
         self._warned_no_lockstep_flag = False
         self._compute_s = 1e-4  # running mean of the frame's compute time (s)
@@ -163,6 +172,36 @@ class SimulationServer:
         self.truth_channel = None
         self.command_channel = None
 
+    def _magnetic_field(self, config: SimConfig) -> config_module.MagConfig:
+        """The magnetometer's field: the World Magnetic Model at home on the run's date, or as given."""
+        mag = config.sensors.mag
+        if mag.field_model != "wmm":
+            return mag
+        home = config.home
+        year = utc.decimal_year(self.utc_start)
+        try:
+            field = magnetic.world_magnetic_model(
+                home.latitude_deg, home.longitude_deg, home.altitude_m, year
+            )
+        except ValueError as exc:
+            raise ValueError(
+                f"sensors.mag.field_model 'wmm' at the date of sensors.gps.utc_start ({year:.2f}): {exc}; "
+                "give a date from 2025 to 2029, or field_model = 'fixed'"
+            ) from None
+        log.info(
+            "magnetic field at home (WMM2025, %.3f): declination %.2f deg, inclination %.2f deg, %.4f gauss",
+            field.decimal_year,
+            field.declination_deg,
+            field.inclination_deg,
+            field.intensity_gauss,
+        )
+        return dataclasses.replace(
+            mag,
+            declination_deg=field.declination_deg,
+            inclination_deg=field.inclination_deg,
+            strength_gauss=field.intensity_gauss,
+        )
+
     # ================================================================== lifecycle
     def open(self) -> None:
         """Open the Zenoh session, then the HIL listener (errors propagate with the address in them).
@@ -184,6 +223,9 @@ class SimulationServer:
                 zenoh_link.truth_key(name, "state"),
             )
         self._warm_up()
+        self._open_link()
+
+    def _open_link(self) -> None:
         link_cfg = self.config.link
         self.link = HilLink(link_cfg.host, link_cfg.port, self.motor_count, link_cfg.system_id)
         log.info(
@@ -298,12 +340,11 @@ class SimulationServer:
                 return True
             if need_answer:
                 silent = now - self.last_frame_wall
-                if silent > self.config.link.lockstep_timeout_s and not self.stalled:
-                    self._stall(silent)
-                timeout = _IDLE_POLL_S
-                if self.stalled and now - self._last_idle_publish >= _IDLE_STATUS_PERIOD_S:
-                    self._last_idle_publish = now
-                    self._publish_truth(self._snapshot())
+                step_on_at = self.config.link.lockstep_timeout_s
+                if silent >= step_on_at:
+                    self._step_on_unanswered(silent)
+                    return True
+                timeout = min(_IDLE_POLL_S, step_on_at - silent)
             else:
                 timeout = deadline - now
             self._handle(self.link.poll(timeout))
@@ -315,15 +356,20 @@ class SimulationServer:
                     return False
         return False
 
-    def _stall(self, silent: float) -> None:
-        self.stalled = True
-        self.commands = np.zeros(self.motor_count)
-        self.detail = (
-            f"lockstep: no answer from the autopilot for {silent:.1f} s; motors stopped, "
-            "waiting for it to answer or reconnect"
-        )
-        log.error("%s (simulation time %.3f s)", self.detail, self.time_us * 1e-6)
-        self._event("autopilot silent in lockstep: motors stopped")
+    def _step_on_unanswered(self, silent: float) -> None:
+        """No answer within the timeout: step on with the last commands, as Gazebo's mavlink_interface
+        does after its 1 s poll timeout (PX4 answers only when its outputs update, so an answer can
+        go missing). Each such frame is counted; the ESC timeout still stops motors nobody commands."""
+        self.unanswered_frames += 1
+        if not self.stalled:
+            self.stalled = True
+            self.unanswered_episodes += 1
+            self.detail = (
+                f"lockstep: no answer from the autopilot for {silent:.1f} s; stepping on without it "
+                f"(one frame per {self.config.link.lockstep_timeout_s:g} s until it answers)"
+            )
+            log.warning("%s (simulation time %.3f s)", self.detail, self.time_us * 1e-6)
+            self._event("autopilot silent in lockstep: stepping on without its answer")
 
     def _enter(self, phase: str, detail: str) -> None:
         if phase != self.phase:
@@ -405,7 +451,8 @@ class SimulationServer:
             if self.stalled and self.gate.answered:
                 self.stalled = False
                 self.detail = "lockstep: the autopilot answers again"
-                log.warning("%s", self.detail)
+                log.warning("%s (%d frames stepped without an answer so far)", self.detail,
+                            self.unanswered_frames)
                 self._event("autopilot answers again")
         if mode == "on" and not event.lockstep and not self._warned_no_lockstep_flag:
             self._warned_no_lockstep_flag = True
@@ -469,17 +516,19 @@ class SimulationServer:
             self._handle(self.link.poll(remaining))
         self._send_frame(data)
 
-    def _compute_frame(self) -> bytes | None:
-        """Step the physics one sensor frame and encode what is due; None if the state diverged."""
-        if self.last_actuator_us is None or self.time_us - self.last_actuator_us > self.actuator_timeout_us:
-            u = self._stopped_motors  # no autopilot, or ESCs timed out
-        else:
-            u = self.commands
+    def _advance(self, u: np.ndarray, frame_us: int, steps: int) -> np.ndarray | None:
+        """Step the world one frame of `frame_us` in `steps` RK4 steps, the motor commands `u` held.
+
+        The one piece of stepping every protocol shares (PX4's HIL and ArduPilot's JSON). Returns the
+        frame's specific force in the body (m/s^2, FRD): the mean acceleration minus gravity, what an
+        integrating (delta-velocity) IMU measures; None if the state diverged.
+        """
         state = self.state
         velocity_before = state.velocity.copy()
-        rotors, model, dt = self.rotors, self.model, self.dt
+        rotors, model = self.rotors, self.model
+        dt = self.dt if (frame_us, steps) == (self.frame_us, self.steps) else frame_us * 1e-6 / steps
         try:
-            for _ in range(self.steps):
+            for _ in range(steps):
                 rotors.step(u, dt)
                 thrust, moment = rotors.wrench()
                 state = model.step(state, dt, thrust, moment)
@@ -487,15 +536,24 @@ class SimulationServer:
             self._diverge(exc)
             return None
         self.state = state
-        self.time_us += self.frame_us
+        self.time_us += frame_us
         self._thrust, self._moment, self._applied = thrust, moment, u
-        t_us = self.time_us
-
-        # Accelerometer: the frame's mean acceleration, as an integrating (delta-velocity) IMU sees it.
-        attitude = state.attitude
-        acceleration = (state.velocity - velocity_before) / self.frame_s
+        acceleration = (state.velocity - velocity_before) / (frame_us * 1e-6)
         acceleration[2] -= self.gravity
-        specific_force = attitude.T @ acceleration
+        return state.attitude.T @ acceleration
+
+    def _compute_frame(self) -> bytes | None:
+        """Step the physics one sensor frame and encode what is due; None if the state diverged."""
+        if self.last_actuator_us is None or self.time_us - self.last_actuator_us > self.actuator_timeout_us:
+            u = self._stopped_motors  # no autopilot, or ESCs timed out
+        else:
+            u = self.commands
+        specific_force = self._advance(u, self.frame_us, self.steps)
+        if specific_force is None:
+            return None
+        state, rotors, model = self.state, self.rotors, self.model
+        t_us = self.time_us
+        attitude = state.attitude
         speeds = rotors.speeds
         imu = self.imu.sample(specific_force, state.body_rates, float(speeds @ speeds) / len(speeds))
         mag = self.mag.sample(attitude)
@@ -514,7 +572,7 @@ class SimulationServer:
             fix = gps.sample(t_us * 1e-6, state.position, state.velocity)
             parts.append(
                 enc.hil_gps(
-                    t_us,
+                    self.utc_start_usec + t_us,
                     fix.fix_type,
                     fix.latitude_deg,
                     fix.longitude_deg,
@@ -557,8 +615,13 @@ class SimulationServer:
         self.gate.frame_sent()
         self.last_frame_us = t_us
         self.last_frame_wall = now
+        self._after_frame(now, self.frame_us)
+
+    def _after_frame(self, now: float, frame_us: int) -> None:
+        """Bookkeeping every protocol shares once a frame is out: run figures and truth when due."""
+        t_us = self.time_us
         if self._first_frame_wall is None:
-            self._first_frame_wall, self._first_frame_us = now, t_us - self.frame_us
+            self._first_frame_wall, self._first_frame_us = now, t_us - frame_us
             self._first_frame_cpu = time.process_time()
             self._rtf_mark = (now, t_us)
         if t_us >= self.next_truth_us:
@@ -603,6 +666,7 @@ class SimulationServer:
                 if self.phase in (FREEWHEEL, REALTIME)
                 else 0.0,
                 "stale_answers": self.gate.stale_answers,
+                "unanswered_frames": self.unanswered_frames,
             }
         )
         link = self.link
@@ -641,8 +705,6 @@ class SimulationServer:
             DIVERGED: "diverged",
         }[self.phase]
         if self.phase == WAITING and self.time_us > 0:
-            status = "paused"
-        if self.stalled:
             status = "paused"
         mode = {WAITING: "none", DIVERGED: "none"}.get(self.phase, self.phase)
         return truth.RunStatus(
@@ -814,6 +876,13 @@ class SimulationServer:
                 else self.model.tether.anchor.tolist(),
                 "motor_health": self.rotors.health.tolist(),
                 "motor_count": self.motor_count,
+                "utc_start": self.utc_start.isoformat(),
+                "magnetic_field": {
+                    "model": self.config.sensors.mag.field_model,
+                    "declination_deg": self.mag_config.declination_deg,
+                    "inclination_deg": self.mag_config.inclination_deg,
+                    "intensity_gauss": self.mag_config.strength_gauss,
+                },
             },
         }
         self._running_json = json.dumps(data)
@@ -836,6 +905,8 @@ class SimulationServer:
             "pacing": self.pacer.stats.as_dict(),
             "actuator_messages": self.actuator_messages,
             "stale_answers": self.gate.stale_answers,
+            "unanswered_frames": self.unanswered_frames,
+            "unanswered_episodes": self.unanswered_episodes,
             "link_issues": self.link.issues if self.link else {},
             "connections": self.link.connections if self.link else 0,
             "diverged": self.diverged_message or None,

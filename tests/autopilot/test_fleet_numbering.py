@@ -33,7 +33,8 @@ def test_one_vehicle_starts_exactly_what_it_started_before_fleets() -> None:
                                           "--zenoh-listen", "tcp/127.0.0.1:7447", "--vehicle", "drone1"]
     assert children["autopilot"] == [*py, "autopilot", "--sim", "127.0.0.1:4560", "--gcs-port", "18570",
                                      "--gcs-remote", "127.0.0.1:14550", "--api-port", "14580",
-                                     "--api-remote", "127.0.0.1:14540", "--log-level", "WARNING"]
+                                     "--api-remote", "127.0.0.1:14540", "--log-dir", "logs",
+                                     "--log-level", "WARNING"]
     assert children["telemetry mirror"] == [*py, "telemetry", "mirror", "--mavlink", "udpout:127.0.0.1:18570",
                                             "--connect", "tcp/127.0.0.1:7447", "--vehicle", "drone1"]
 
@@ -56,6 +57,7 @@ def test_the_second_vehicle_is_instance_1_on_the_first_ones_zenoh_network() -> N
     assert autopilot[autopilot.index("--sysid") + 1] == "2"
     assert autopilot[autopilot.index("--gcs-remote") + 1] == "127.0.0.1:14550"
     assert autopilot[autopilot.index("--api-remote") + 1] == "127.0.0.1:14541"
+    assert autopilot[autopilot.index("--log-dir") + 1] == "logs/drone2"  # ULogs of one second never collide
     mirror = children["telemetry mirror drone2"]
     assert mirror[mirror.index("--system-id") + 1] == "2"
     assert mirror[mirror.index("--mavlink") + 1] == "udpout:127.0.0.1:18571"
