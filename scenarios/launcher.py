@@ -220,6 +220,8 @@ def connection_help(args: argparse.Namespace) -> str:
         f"  pymavlink      : udpin:127.0.0.1:{args.qgc_port}  or  udpout:127.0.0.1:{args.gcs_port}",
     ]
     if len(vehicles) > 1:
+        lines[1] = (f"  QGroundControl : UDP {args.qgc_port} (QGC's default; every vehicle sends there, "
+                    "each by its system id)")
         lines[2:4] = [
             f"  {v.name:<15}: system id {v.system_id}, MAVSDK udpin://0.0.0.0:{v.api_remote_port}, "
             f"pymavlink udpout:127.0.0.1:{v.gcs_local_port}, simulator TCP {v.sim_port}, "
