@@ -11,6 +11,8 @@ _EXPORTS = {
     "ScenarioError": "scenarios.errors",
     "run": "scenarios.runner",
     "Result": "scenarios.runner",
+    "FleetResult": "scenarios.runner",
+    "FleetVehicle": "scenarios.spec",
 }
 __all__ = sorted(_EXPORTS)
 
