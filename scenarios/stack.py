@@ -51,8 +51,12 @@ class Ports:
         return f"tcp/127.0.0.1:{self.zenoh}"
 
 
+SCENARIO_UTC_START = "2026-01-01T00:00:00Z"  # within the World Magnetic Model 2025's life (to 2030)
+
+
 def server_config(
-    config: sim_config.SimConfig, ports: Ports, run_dir: Path, speed: float | None, sample_hz: float = 0.0
+    config: sim_config.SimConfig, ports: Ports, run_dir: Path, speed: float | None, sample_hz: float = 0.0,
+    zenoh_connect: tuple[str, ...] = (),
 ) -> sim_config.SimConfig:
     """The scenario's physics configuration with the runner's link, Zenoh and logging settings.
 
@@ -72,14 +76,20 @@ def server_config(
         enabled=True,
         mode="peer",
         listen=(ports.zenoh_endpoint,),
-        connect=(),
+        connect=zenoh_connect,  # a fleet's other servers: one Zenoh network for the run
         multicast_scouting=False,
         config_file="",
     )
     truth_hz = sample_hz if sample_hz > 0 else max(config.rates.truth_hz, 100.0)
     rates = dataclasses.replace(config.rates, truth_max_wall_hz=0.0, truth_hz=truth_hz)
     logs = dataclasses.replace(config.log, run_dir=str(run_dir), divergence_log="")
-    return dataclasses.replace(config, link=link, zenoh=zenoh, rates=rates, log=logs)
+    # A fixed UTC epoch unless the scenario gives one: the magnetic field and the autopilot's
+    # declination follow the date, and a run must not depend on when it was started.
+    gps = config.sensors.gps
+    if not gps.utc_start:
+        gps = dataclasses.replace(gps, utc_start=SCENARIO_UTC_START)
+    sensors = dataclasses.replace(config.sensors, gps=gps)
+    return dataclasses.replace(config, link=link, zenoh=zenoh, rates=rates, log=logs, sensors=sensors)
 
 
 def params_toml(params: ParamTable) -> str:
@@ -102,11 +112,12 @@ class Stack:
         out_dir: Path,
         speed: float | None,
         sample_hz: float = 0.0,
+        zenoh_connect: tuple[str, ...] = (),
     ) -> None:
         self.ports = Ports()
         self.dir = out_dir / "sitl"
         self.dir.mkdir(parents=True, exist_ok=True)
-        self.config = server_config(config, self.ports, self.dir, speed, sample_hz)
+        self.config = server_config(config, self.ports, self.dir, speed, sample_hz, zenoh_connect)
         self.sim_file = self.dir / "sim.toml"
         self.params_file = self.dir / "params.toml"
         self.sim_file.write_text(sim_config.to_toml(self.config), encoding="utf-8")
@@ -180,6 +191,8 @@ class Stack:
                 f"127.0.0.1:{p.api_remote}",
                 "--params",
                 str(self.params_file),
+                "--log-dir",
+                str(self.dir / "logs"),
                 "--log-level",
                 "INFO",
             ],
