@@ -180,7 +180,7 @@ class ReelingTether:
         node = m.node_positions(s)[n - 1]
         v_in = m.node_velocities(s)[n - 1]
         g = self.environment.gravity
-        u = -rate * s.link_directions[-1]  # the rim's velocity
+        u = m.anchor_at(s.time)[1] - rate * s.link_directions[-1]  # the rim's velocity, on a moving base too
         slip = 0.5 * abs(inflow_rate) * float((u - v_in) @ (u - v_in))
         if rate > 0.0:
             inflow = inflow_rate * (0.5 * float(u @ u) - g * node[2])

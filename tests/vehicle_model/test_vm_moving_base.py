@@ -271,3 +271,50 @@ def test_a_reeling_tether_on_a_ship_keeps_its_fairlead_on_the_moving_drum() -> N
         moved.append(float(np.linalg.norm(anchor - anchor0)))
     assert max(moved) > 2.0  # the deck went somewhere
     assert max(gap) < 0.05  # and the drum end went with it
+
+
+@pytest.mark.parametrize(("rate", "accel"), [(0.3, 0.4), (-0.25, -0.2)], ids=["paying-out", "reeling-in"])
+def test_a_reeling_tether_on_a_ship_balances_energy_with_winch_and_base_work(rate: float,
+                                                                            accel: float) -> None:
+    """Undamped: the energy changes by the thrust's, the winch's and the base's work plus the energy the
+    paid-out cable brings from the moving rim (u = v_anchor - l-dot q_n), less its joining the span."""
+    ship = Ship(sea=SeaState(significant_height=1.0, peak_period=3.0, direction=2.5, seed=4), length=6.0,
+                beam=3.0, speed=1.5, anchor_offset=[-2.0, 0.5, -1.0])
+    tether = TetherParams(stiffness=0.3, damping=0.0, root_stiffness=0.2, root_damping=0.0,
+                          anchor_damping=0.0, base=ship)
+    reel = ReelingTether(VehicleParams(), tether, FREE_SPACE, ReelParams())
+    links, last = 3, 0.35
+    rng = np.random.default_rng(3)
+    Q = np.tile([0.0, 0.0, 1.0], (links, 1)) + 0.3 * rng.normal(size=(links, 3))
+    Q /= np.linalg.norm(Q, axis=1)[:, None]
+    lengths = np.array([0.4, 0.4, last])
+    anchor, anchor_velocity = reel.exact_model(links, last).anchor_at(0.0)
+    start = reel.start(initial.with_links(anchor - lengths @ Q, Q, velocity=anchor_velocity), last, rate)
+    thrust = G * (reel.vehicle.mass + 0.25 * 1.15)
+
+    def power(s: State) -> tuple[float, float]:
+        terms = reel.power(s, thrust, None, accel)
+        base = reel.model_of(s).base_power(s)
+        total = terms["winch"] + terms["inflow"] - terms["joining"] + base
+        return total - thrust * float(s.attitude[:, 2] @ s.velocity), base
+
+    residuals = []
+    for dt in (1e-3, 5e-4):
+        s = start.copy()
+        e0 = reel.energy(s)
+        p_prev, b_prev = power(s)
+        supplied = base_work = 0.0
+        for _ in range(round(0.4 / dt) // 2):
+            mid = reel.step(s, dt, thrust, reel_acceleration=accel)
+            end = reel.step(mid, dt, thrust, reel_acceleration=accel)
+            assert end.links == links
+            (p_mid, b_mid), (p_end, b_end) = power(mid), power(end)
+            supplied += dt / 3.0 * (p_prev + 4.0 * p_mid + p_end)
+            base_work += dt / 3.0 * (b_prev + 4.0 * b_mid + b_end)
+            s, p_prev, b_prev = end, p_end, b_end
+        residuals.append(abs(reel.energy(s) - e0 - supplied))
+    print(f"reeling {rate:+.2f} m/s on a ship: base work {base_work:.4f} J; residual {residuals[0]:.1e} J at "
+          f"1 ms, {residuals[1]:.1e} J at 0.5 ms")
+    assert abs(base_work) > 0.05  # the deck did real work
+    assert residuals[0] < 1e-6 * max(1.0, abs(base_work))
+    assert residuals[1] < residuals[0] / 8.0  # integration error: fourth order
