@@ -197,23 +197,22 @@ class Truck:
 
     def sample(self, t: float) -> BaseSample:
         s, v, a = self.distance(t)
-        psi0 = self.heading
+        x0, y0, z0 = self.start.tolist()
         if self.path == "line":
-            tangent = np.array([math.cos(psi0), math.sin(psi0), 0.0])
-            return _at_lever_arm(self.start + s * tangent, v * tangent, a * tangent,
-                                 np.array([0.0, 0.0, psi0]), np.zeros(3), np.zeros(3), self.anchor_offset)
-        # Heading turns at curvature x speed; the road point runs on the circle of signed radius rho.
-        rho = self.radius
+            c, n = math.cos(self.heading), math.sin(self.heading)
+            return _at_lever_arm(np.array([x0 + s * c, y0 + s * n, z0]), np.array([v * c, v * n, 0.0]),
+                                 np.array([a * c, a * n, 0.0]), (0.0, 0.0, self.heading), (0.0, 0.0, 0.0),
+                                 (0.0, 0.0, 0.0), self.anchor_offset)
+        # Heading turns at curvature x speed; the road point runs on the circle of signed radius rho
+        # about the centre start + rho (-sin psi0, cos psi0): position centre - rho (-sin psi, cos psi).
+        rho, psi0 = self.radius, self.heading
         psi = psi0 + s / rho
-        tangent = np.array([math.cos(psi), math.sin(psi), 0.0])
-        normal = np.array([-math.sin(psi), math.cos(psi), 0.0])  # d(tangent)/d(psi)
-        centre = self.start + rho * np.array([-math.sin(psi0), math.cos(psi0), 0.0])
-        position = centre - rho * normal
-        velocity = v * tangent
-        acceleration = a * tangent + (v * v / rho) * normal
-        return _at_lever_arm(position, velocity, acceleration, np.array([0.0, 0.0, psi]),
-                             np.array([0.0, 0.0, v / rho]), np.array([0.0, 0.0, a / rho]),
-                             self.anchor_offset)
+        c, n = math.cos(psi), math.sin(psi)
+        turn = v * v / rho  # centripetal, along the normal (-sin psi, cos psi)
+        position = np.array([x0 - rho * math.sin(psi0) + rho * n, y0 + rho * math.cos(psi0) - rho * c, z0])
+        return _at_lever_arm(position, np.array([v * c, v * n, 0.0]),
+                             np.array([a * c - turn * n, a * n + turn * c, 0.0]), (0.0, 0.0, psi),
+                             (0.0, 0.0, v / rho), (0.0, 0.0, a / rho), self.anchor_offset)
 
 
 # ------------------------------------------------------------------ sea state and ship
