@@ -138,24 +138,29 @@ def _speed_phases(speed: float, accel: float, jerk: float) -> list[tuple[float, 
 
 @dataclass(frozen=True)
 class Truck:
-    """A truck starting from rest and driving a straight road or a circle at `speed`.
+    """A truck starting from rest and driving a straight road or a closed circuit at `speed`.
 
     Its speed follows a jerk-limited S-curve (constant jerk, then constant acceleration, then constant
     jerk down to cruise), within `max_acceleration` and `max_jerk` (inf: a constant-acceleration ramp).
-    The winch sits at `anchor_offset` (body FRD: forward, right, down of the road point). On the circle
-    the truck turns right (clockwise seen from above) when `radius` > 0, left when < 0.
+    The winch sits at `anchor_offset` (body FRD: forward, right, down of the road point). Circuits:
+    "circle" of `radius`, or "rectangle": straights of `length` and `width` joined by quarter circles of
+    `radius` (the lateral acceleration steps at the corners: no transition curves). They turn right
+    (clockwise seen from above) when `radius` > 0, left when < 0.
     """
 
     speed: float = 5.0  # m/s, cruise
     max_acceleration: float = 1.0  # m/s^2
     max_jerk: float = 1.0  # m/s^3; math.inf for a constant-acceleration start
-    path: str = "line"  # "line" or "circle"
+    path: str = "line"  # "line", "circle" or "rectangle"
     heading: float = 0.0  # rad from north, at the start
-    radius: float = 50.0  # m, circle only; sign: turn direction
+    radius: float = 50.0  # m, circle, or the rectangle's corners; sign: turn direction
+    length: float = 100.0  # m, the rectangle's first (and third) straight
+    width: float = 40.0  # m, its second (and fourth)
     start: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, NED, the road point at t = 0
     start_time: float = 0.0  # s, the truck sets off
     anchor_offset: np.ndarray = field(default_factory=lambda: np.array([-2.0, 0.0, -1.5]))  # m, FRD
     _phases: tuple = field(init=False, repr=False, compare=False)
+    _road: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _finite("Truck.speed", self.speed, 0.0)
@@ -163,12 +168,15 @@ class Truck:
         if not (isinstance(self.max_jerk, (int, float)) and self.max_jerk > 0.0
                 and not math.isnan(self.max_jerk)):
             raise ValueError(f"Truck.max_jerk must be > 0 (inf allowed), got {self.max_jerk!r}")
-        if self.path not in ("line", "circle"):
-            raise ValueError(f"Truck.path must be 'line' or 'circle', got {self.path!r}")
+        if self.path not in ("line", "circle", "rectangle"):
+            raise ValueError(f"Truck.path must be 'line', 'circle' or 'rectangle', got {self.path!r}")
         _finite("Truck.heading", self.heading)
         _finite("Truck.start_time", self.start_time)
-        if self.path == "circle" and (_finite("Truck.radius", self.radius) == 0.0):
-            raise ValueError("Truck.radius must be non-zero on a circle")
+        if self.path != "line" and (_finite("Truck.radius", self.radius) == 0.0):
+            raise ValueError(f"Truck.radius must be non-zero on a {self.path}")
+        if self.path == "rectangle":
+            _finite("Truck.length", self.length, 0.0)
+            _finite("Truck.width", self.width, 0.0)
         object.__setattr__(self, "start", _vec3("Truck.start", self.start))
         object.__setattr__(self, "anchor_offset", _vec3("Truck.anchor_offset", self.anchor_offset))
         table, s, v, a = [], 0.0, 0.0, 0.0
@@ -181,6 +189,33 @@ class Truck:
             v += a0 * duration + j * duration**2 / 2.0
             a = 0.0 if ramp else a0 + j * duration
         object.__setattr__(self, "_phases", (tuple(table), s, v))
+        object.__setattr__(self, "_road", self._segments())
+
+    def _segments(self) -> tuple:
+        """The road as (length m, curvature 1/m) pieces, each with its start (north, east) and heading,
+        and the lap length (inf for a line)."""
+        if self.path == "line":
+            pieces = [(math.inf, 0.0)]
+        elif self.path == "circle":
+            pieces = [(2.0 * math.pi * abs(self.radius), 1.0 / self.radius)]
+        else:
+            corner = (0.5 * math.pi * abs(self.radius), 1.0 / self.radius)
+            pieces = [(self.length, 0.0), corner, (self.width, 0.0), corner] * 2
+        table, north, east, psi = [], float(self.start[0]), float(self.start[1]), float(self.heading)
+        for length, kappa in pieces:
+            table.append((length, kappa, north, east, psi))
+            if math.isfinite(length):
+                north, east, psi = self._along(length, kappa, north, east, psi)[:3]
+        return tuple(table), sum(length for length, _ in pieces)
+
+    @staticmethod
+    def _along(sigma: float, kappa: float, north: float, east: float, psi: float) -> tuple:
+        """Position and heading sigma metres into a piece of curvature kappa."""
+        if kappa == 0.0:
+            return north + sigma * math.cos(psi), east + sigma * math.sin(psi), psi
+        end = psi + kappa * sigma
+        return (north + (math.sin(end) - math.sin(psi)) / kappa,
+                east - (math.cos(end) - math.cos(psi)) / kappa, end)
 
     def distance(self, t: float) -> tuple[float, float, float]:
         """Distance along the path (m), speed (m/s) and tangential acceleration (m/s^2) at time t."""
@@ -197,22 +232,20 @@ class Truck:
 
     def sample(self, t: float) -> BaseSample:
         s, v, a = self.distance(t)
-        x0, y0, z0 = self.start.tolist()
-        if self.path == "line":
-            c, n = math.cos(self.heading), math.sin(self.heading)
-            return _at_lever_arm(np.array([x0 + s * c, y0 + s * n, z0]), np.array([v * c, v * n, 0.0]),
-                                 np.array([a * c, a * n, 0.0]), (0.0, 0.0, self.heading), (0.0, 0.0, 0.0),
-                                 (0.0, 0.0, 0.0), self.anchor_offset)
-        # Heading turns at curvature x speed; the road point runs on the circle of signed radius rho
-        # about the centre start + rho (-sin psi0, cos psi0): position centre - rho (-sin psi, cos psi).
-        rho, psi0 = self.radius, self.heading
-        psi = psi0 + s / rho
+        pieces, lap = self._road
+        laps, sigma = divmod(s, lap) if math.isfinite(lap) else (0.0, s)
+        index = 0
+        while index < len(pieces) - 1 and sigma >= pieces[index][0]:
+            sigma -= pieces[index][0]
+            index += 1
+        length, kappa, north, east, psi = pieces[index]
+        north, east, psi = self._along(min(sigma, length), kappa, north, east, psi)
+        psi += laps * math.copysign(2.0 * math.pi, self.radius) if self.path != "line" else 0.0
         c, n = math.cos(psi), math.sin(psi)
-        turn = v * v / rho  # centripetal, along the normal (-sin psi, cos psi)
-        position = np.array([x0 - rho * math.sin(psi0) + rho * n, y0 + rho * math.cos(psi0) - rho * c, z0])
-        return _at_lever_arm(position, np.array([v * c, v * n, 0.0]),
+        turn = v * v * kappa  # centripetal, along the normal (-sin psi, cos psi)
+        return _at_lever_arm(np.array([north, east, float(self.start[2])]), np.array([v * c, v * n, 0.0]),
                              np.array([a * c - turn * n, a * n + turn * c, 0.0]), (0.0, 0.0, psi),
-                             (0.0, 0.0, v / rho), (0.0, 0.0, a / rho), self.anchor_offset)
+                             (0.0, 0.0, v * kappa), (0.0, 0.0, a * kappa), self.anchor_offset)
 
 
 # ------------------------------------------------------------------ sea state and ship

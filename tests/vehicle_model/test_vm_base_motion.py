@@ -64,6 +64,39 @@ def test_truck_velocity_and_acceleration_are_the_derivatives_of_its_position(tru
     _check_consistent(truck, times, 1e-7)
 
 
+def test_truck_on_a_rounded_rectangle_is_consistent_between_corners_and_closes_its_lap() -> None:
+    truck = Truck(speed=8.0, max_acceleration=2.0, max_jerk=2.0, path="rectangle", length=60.0, width=25.0,
+                  radius=-10.0, heading=0.3, anchor_offset=[-2.0, 0.5, -1.5])
+    pieces, lap = truck._road
+    assert lap == pytest.approx(2 * 60.0 + 2 * 25.0 + 2 * math.pi * 10.0)
+    junctions = np.cumsum([0.0] + [length for length, *_ in pieces])
+    times = np.linspace(0.0, 60.0, 241) + 0.0123
+    clear = [t for t in times if np.min(np.abs((truck.distance(t)[0] % lap) - junctions)) > 8.0 * 20 * H]
+    _check_consistent(truck, _away_from(np.array(clear), _phase_edges(truck)), 1e-7)
+    # On a straight no lateral acceleration, on a corner v^2 / r; after a lap, the same place, heading
+    # turned by one full turn to the left.
+    cruise = _phase_edges(truck)[-1] + 1.0
+    s0 = truck.distance(cruise)[0]
+    one_lap = lap / truck.speed  # s
+    first, later = truck.sample(cruise), truck.sample(cruise + one_lap / 3.0)
+    assert np.linalg.norm(later.position - first.position) > 10.0
+    back = truck.sample(cruise + one_lap)
+    assert back.position == pytest.approx(first.position, abs=1e-9)
+    assert back.attitude[2] == pytest.approx(first.attitude[2] - 2 * math.pi, abs=1e-9)
+    road = Truck(speed=8.0, max_acceleration=2.0, max_jerk=2.0, path="rectangle", length=60.0, width=25.0,
+                 radius=-10.0, heading=0.3, anchor_offset=[0.0, 0.0, 0.0])
+    lateral = []
+    for t in cruise + np.linspace(0.0, one_lap, 400):
+        sample = road.sample(t)
+        tangent = sample.velocity / np.linalg.norm(sample.velocity)
+        lateral.append(np.linalg.norm(sample.acceleration - (sample.acceleration @ tangent) * tangent))
+    assert max(lateral) == pytest.approx(64.0 / 10.0, rel=1e-9) and min(lateral) < 1e-9
+    points = np.array([road.sample(t).position for t in cruise + np.linspace(0.0, one_lap, 2000)])
+    assert s0 > 0.0
+    assert np.ptp(points[:, :2] @ [math.cos(0.3), math.sin(0.3)]) == pytest.approx(60.0 + 20.0, abs=0.01)
+    assert np.ptp(points[:, :2] @ [-math.sin(0.3), math.cos(0.3)]) == pytest.approx(25.0 + 20.0, abs=0.01)
+
+
 def test_truck_starts_from_rest_within_its_limits_and_cruises_at_its_speed() -> None:
     truck = Truck(speed=5.0, max_acceleration=1.0, max_jerk=0.5, start_time=2.0)
     times = np.arange(0.0, 25.0, 0.01)
@@ -217,6 +250,7 @@ def test_uniform_base_is_exact() -> None:
     (lambda: Truck(max_jerk=float("nan")), "Truck.max_jerk"),
     (lambda: Truck(path="figure-eight"), "Truck.path"),
     (lambda: Truck(path="circle", radius=0.0), "Truck.radius"),
+    (lambda: Truck(path="rectangle", width=-1.0), "Truck.width"),
     (lambda: Truck(anchor_offset=[0.0, 1.0]), "Truck.anchor_offset"),
     (lambda: SeaState(significant_height=float("inf")), "SeaState.significant_height"),
     (lambda: SeaState(peak_period=0.0), "SeaState.peak_period"),
