@@ -11,6 +11,7 @@ $(BIN)/python:
 
 $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet --no-deps 'mavproxy>=1.8.75,<1.9' 'pyserial>=3.5,<4'
 	touch $@
 
 $(VENV)/.installed-run: pyproject.toml | $(BIN)/python
