@@ -145,7 +145,7 @@ class FlightStack:
 
     # ---- mission checks that need the vehicle -------------------------------------------
     def _validate_mission(self, items: list[MissionItem]) -> tuple[int, str]:
-        """Every place a mission names must be inside the tether's reach from home (or from here)."""
+        """Every place a mission names must be inside the tether's reach from its anchor."""
         est = self.estimator.estimate
         home = self.commander.home
         if not est.origin_valid or not home.valid:

@@ -83,11 +83,13 @@ def test_random_flight_within_reach_of_the_anchor_is_never_refused(stack):
     assert fly_to(-4.0, 0.0, 3.0) == M.MAV_RESULT_ACCEPTED
     gcs.wait(arrived_at(-4.0, 0.0), ("GLOBAL_POSITION_INT",), 60.0, "4 m south")
     land_here()
+    landed = local(gcs.position())  # near 4 m south: the tether pulls a little on the way down
     gcs.take_off()
     home = gcs.wait(lambda m: True, ("HOME_POSITION",), 10.0, "the new home")
     n, e, _ = geo.to_local(home.latitude * 1e-7, home.longitude * 1e-7, 0.0, lat0, lon0, 0.0)
-    assert math.hypot(n + 4.0, e) < 1.0  # home moved with the arming
-    # 8 m south of the first home: 4 m from home, but 9.5 m from the anchor (3 m up): refused.
+    assert math.hypot(n - landed[0], e - landed[1]) < 0.5  # home moved to where it armed
+    assert math.hypot(n + 4.0, e) < 2.0
+    # 8 m south of the first home: about 4 m from home, but 9.5 m from the anchor (3 m up): refused.
     gcs.texts.clear()
     assert fly_to(-8.0, 0.0, 3.0) == M.MAV_RESULT_DENIED
     gcs.wait(lambda m: "from the tether anchor" in "".join(gcs.texts), ("STATUSTEXT",), 5.0, "the reason")

@@ -182,6 +182,9 @@ def test_qgroundcontrol_finds_a_px4_it_accepts(stack):
         ).result
         == M.MAV_RESULT_ACCEPTED
     )  # Pause: every field NaN (lat/lon INT32_MAX), hold here
+    # QGC's own form (PX4FirmwarePlugin::pauseVehicle): COMMAND_LONG, p1 -1, p2 CHANGE_MODE, p3 0, NaN.
+    pause = gcs.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, math.nan, math.nan, math.nan)
+    assert pause.result == M.MAV_RESULT_ACCEPTED
     here = gcs.position()
     assert (
         gcs.command_int(
