@@ -204,6 +204,7 @@ class MavlinkGcs:
         self._after_ack: list[tuple[LinkState, str, tuple[str, int] | None]] = []
         self.signing: mavlink_signing.SignatureCheck | None = None
         self._text_id = 0
+        self._ignored_logged: dict[tuple[str, int], float] = {}
         self._use_key(signing_key)
         for ls in self.links:
             ls.ftp.files = self._ftp_files()
@@ -320,7 +321,7 @@ class MavlinkGcs:
         if self.signing is not None and not self.signing.accept(
             msg.get_msgbuf(), msg.get_srcSystem(), msg.get_srcComponent()
         ):
-            log.info("ignored %s from %s: %s", kind, address, self.signing.last_reason)
+            self._note_ignored(kind, address)
             return  # unsigned, signed with another key, or a replay: ignored, as the signing spec says
         if getattr(msg, "target_system", 0) not in (0, SYSTEM_ID):
             return
@@ -331,6 +332,16 @@ class MavlinkGcs:
         if handler is not None:
             self._update_link_status(self.clock())  # a setpoint and a mode switch may share one read
             handler(ls, msg, address, sender)
+
+    def _note_ignored(self, kind: str, address: tuple[str, int]) -> None:
+        """Log what signing made us ignore, at most every 5 s per sender (a flood must not flood the log)."""
+        wall = self.clock()
+        if wall - self._ignored_logged.get(address, -math.inf) >= 5.0:
+            if len(self._ignored_logged) > 256:
+                self._ignored_logged.clear()
+            self._ignored_logged[address] = wall
+            assert self.signing is not None
+            log.info("signing: ignored %s from %s (%s)", kind, address, self.signing.last_reason)
 
     def _on_setup_signing(self, ls, msg, address, sender) -> None:
         """A new key from a link that is already signed (an all-zero key turns signing off)."""
