@@ -2,7 +2,8 @@
 
 One thread, one event loop: wait on the simulator socket and both UDP links; every HIL_SENSOR runs
 one flight-software step and is answered with exactly one HIL_ACTUATOR_CONTROLS (lockstep), then
-the telemetry due at that simulated instant goes out; GCS input is handled as it arrives.
+the telemetry due at that simulated instant goes out; GCS input is handled as it arrives. The only
+other thread writes the flight log (flight_log.py), so the loop never waits on the disk.
 """
 
 from __future__ import annotations
@@ -18,8 +19,10 @@ import time
 from pathlib import Path
 
 from autopilot_bridge import mavlink_signing
+from autopilot_bridge.flight_log import FlightLog, LogDirectory
 from autopilot_bridge.flight_stack import FlightStack
 from autopilot_bridge.hil_link import HilLink
+from autopilot_bridge.log_transfer import LogTransfer
 from autopilot_bridge.mavlink_gcs import LinkState, MavlinkGcs
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.scheduler import RateDivider
@@ -80,6 +83,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="where the API link sends (MAVSDK udpin://0.0.0.0:14540 listens there)",
     )
     ap.add_argument(
+        "--airframe",
+        choices=airframes(),
+        help="a parameter set shipped for a known vehicle (autopilot_bridge/airframes/NAME.toml), "
+        "applied before --params",
+    )
+    ap.add_argument(
         "--gcs-host",
         help="address of the ground station the GCS link sends to (default: the host of --gcs-remote, "
         "127.0.0.1); a non-loopback address makes the GCS link listen on all interfaces to reach it",
@@ -99,20 +108,35 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=VALUE",
         help="set one parameter at start (repeatable; applied after --params)",
     )
+    ap.add_argument(
+        "--log-dir",
+        type=Path,
+        default=Path("logs"),
+        help="where each armed period's ULog goes, as DIR/YYYY-MM-DD/HH_MM_SS.ulg (default logs/)",
+    )
     ap.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return ap
 
 
-def load_params(path: Path | None, overrides: list[str]) -> ParamTable:
-    """The parameter table with the file's and the command line's values applied; errors name the culprit."""
+AIRFRAMES = Path(__file__).resolve().parent / "airframes"
+
+
+def airframes() -> list[str]:
+    """The names of the parameter sets shipped in autopilot_bridge/airframes/."""
+    return sorted(p.stem for p in AIRFRAMES.glob("*.toml"))
+
+
+def load_params(path: Path | None, overrides: list[str], airframe: str | None = None) -> ParamTable:
+    """The parameter table with the airframe's, the file's and the command line's values applied (in
+    that order); errors name the culprit."""
     table = ParamTable()
     items: list[tuple[str, float]] = []
-    if path is not None:
-        with path.open("rb") as f:
+    for source in ([AIRFRAMES / f"{airframe}.toml"] if airframe else []) + ([path] if path else []):
+        with source.open("rb") as f:
             data = tomllib.load(f)
         section = data.get("params", {})
         if not isinstance(section, dict):
-            raise ValueError(f"{path}: [params] must be a table")
+            raise ValueError(f"{source}: [params] must be a table")
         items += [(str(k), v) for k, v in section.items()]
     for text in overrides:
         name, sep, value = text.partition("=")
@@ -155,6 +179,9 @@ class Autopilot:
         self.gcs_link = UdpLink("gcs", (gcs_bind, args.gcs_port), gcs_remote)
         self.api_link = UdpLink("api", (args.bind, args.api_port), args.api_remote)
         self.gcs = MavlinkGcs(self.stack, self.gcs_link, self.api_link, signing_key=signing_key)
+        self.flight_log = FlightLog(args.log_dir, self.stack)
+        self.gcs.text_listeners.append(self.flight_log.on_text)
+        self.gcs.log_transfer = LogTransfer(LogDirectory(args.log_dir), self.flight_log.current_file)
         self.selector = selectors.DefaultSelector()
         for ls in self.gcs.links:
             self.selector.register(ls.link.sock, selectors.EVENT_READ, ls)
@@ -196,6 +223,7 @@ class Autopilot:
                 if self.hil_heartbeat.due(sample.time_usec):
                     self.hil.write_heartbeat()
                 self.gcs.tick(sample.time_usec)
+                self.flight_log.on_step(sample)
             elif isinstance(sample, GpsSample):
                 self.stack.on_gps(sample)
             else:
@@ -213,7 +241,7 @@ class Autopilot:
         while self.running:
             now = time.monotonic()
             self._connect(now)
-            events = self.selector.select(timeout=0.05)
+            events = self.selector.select(timeout=0.002 if self.gcs.log_transfer.active else 0.05)
             start = time.monotonic()
             for key, _ in events:
                 if key.data == "hil":
@@ -226,6 +254,7 @@ class Autopilot:
             self.gcs.poll()
             self._account(start)
         self.hil.close()
+        self.flight_log.close()
         for ls in self.gcs.links:
             ls.link.close()
         log.info("autopilot stopped")
@@ -243,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
-        params = load_params(args.params, args.param)
+        params = load_params(args.params, args.param, args.airframe)
     except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
         print(f"tethersim autopilot: {exc}", file=sys.stderr)
         return 2

@@ -87,9 +87,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--no-zenoh", action="store_true", help="no Zenoh: no truth, no mirror, no dashboard")
     ap.add_argument("--config", help="physics server configuration (TOML; tethersim sim --print-config)")
+    ap.add_argument(
+        "--airframe",
+        choices=("iris",),
+        help="a known vehicle for both: the server's preset and the autopilot's parameter set (PX4's iris)",
+    )
     ap.add_argument("--vehicle", default="drone1", help="vehicle name in the Zenoh keys (default drone1)")
     ap.add_argument("--dashboard-port", type=int, default=8050, help="HTTP port of the live dashboard")
     ap.add_argument("--no-dashboard", action="store_true", help="do not start the web dashboard")
+    ap.add_argument("--foxglove-port", type=int, default=8765, help="live Foxglove WebSocket port")
+    ap.add_argument("--no-foxglove", action="store_true", help="do not start the live Foxglove server")
     ap.add_argument("--seed", type=int, default=0, help="seed of the simulation's random sources")
     ap.add_argument(
         "--duration", type=float, default=0.0, help="stop everything after this many wall seconds"
@@ -103,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--signing-key-file",
         help="MAVLink 2 signing key for the autopilot (64 hex digits); see docs/autopilot.md",
+    )
+    ap.add_argument(
+        "--log-dir", default="logs", help="the autopilot's ULog directory (DIR/YYYY-MM-DD/HH_MM_SS.ulg)"
     )
     return ap
 
@@ -122,6 +132,7 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     ]
     sim += ["--no-zenoh"] if args.no_zenoh else ["--zenoh-listen", args.zenoh]
     sim += ["--vehicle", args.vehicle] + (["--config", args.config] if args.config else [])
+    sim += ["--preset", args.airframe] if getattr(args, "airframe", None) else []
     autopilot = [
         *python,
         "autopilot",
@@ -137,9 +148,12 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         str(args.api_port),
         "--api-remote",
         f"127.0.0.1:{args.mavsdk_port}",
+        "--log-dir",
+        args.log_dir,
         "--log-level",
         "WARNING",
     ]
+    autopilot += ["--airframe", args.airframe] if getattr(args, "airframe", None) else []
     children = [("physics server", sim), ("autopilot", autopilot)]
     if not args.no_zenoh:
         children.append(
@@ -163,6 +177,9 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
                 ("dashboard", [*python, "dashboard", "--port", str(args.dashboard_port), "--connect",
                                args.zenoh, "--vehicle", args.vehicle, "--log-level", "WARNING"])
             )
+        if not args.no_foxglove:
+            children.append(("foxglove server", [*python, "telemetry", "--log-level", "WARNING", "foxglove",
+                                                 "--port", str(args.foxglove_port), "--connect", args.zenoh]))
     return children
 
 
@@ -188,6 +205,8 @@ def connection_help(args: argparse.Namespace) -> str:
         lines.append(f"  Dashboard      : http://127.0.0.1:{args.dashboard_port}")
     elif not args.no_zenoh and not args.no_dashboard:
         lines.append("  Dashboard      : not installed (pip install 'tethersim[dashboard]', or make run)")
+    if not args.no_zenoh and not args.no_foxglove:
+        lines.append(f"  Foxglove       : ws://127.0.0.1:{args.foxglove_port}   (Foxglove: Open connection)")
     lines.append("Ctrl-C stops everything.")
     return "\n".join(lines)
 

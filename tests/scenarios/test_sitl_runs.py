@@ -17,6 +17,9 @@ from pymavlink import mavutil
 
 from scenarios import Scenario, run
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from flight_checks import check_flight_mcap
+
 ROOT = Path(__file__).resolve().parents[2]
 HOVER = ROOT / "scenarios" / "library" / "hover.toml"
 
@@ -74,6 +77,12 @@ def test_the_flight_log_is_a_tlog_pymavlink_reads(two_hovers) -> None:
 
 
 @pytest.mark.integration
+def test_the_run_leaves_a_flight_mcap_of_its_time_series(two_hovers) -> None:
+    first, _, _ = two_hovers
+    check_flight_mcap(first, "drone1", with_mavlink=True)
+
+
+@pytest.mark.integration
 def test_same_seed_same_time_series_in_lockstep(two_hovers) -> None:
     first, second, _ = two_hovers
     a = (first / "timeseries.csv").read_bytes()
@@ -107,3 +116,15 @@ def _first_difference(a: bytes, b: bytes) -> str:
             cells = [(h, u, v) for h, u, v in zip(header, x.split(","), y.split(","), strict=False) if u != v]
             return f"rows {len(rows_a)} vs {len(rows_b)}; first difference at row {i}: {cells[:6]}"
     return f"rows {len(rows_a)} vs {len(rows_b)}"
+
+
+@pytest.mark.integration
+def test_the_autopilot_leaves_its_ulog_in_the_run_dir(two_hovers) -> None:
+    from pyulog import ULog
+
+    first, _, _ = two_hovers
+    (path,) = (first / "sitl" / "logs").rglob("*.ulg")
+    ulog = ULog(str(path))
+    lpos = ulog.get_dataset("vehicle_local_position").data
+    assert -lpos["z"].max() < 0.5 < -lpos["z"].min()  # from the ground up
+    assert ulog.logged_messages[0].message == "Armed"
