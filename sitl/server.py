@@ -105,7 +105,7 @@ class SimulationServer:
 
         home = config.home
         self.local = LocalFrame(Geodetic(home.latitude_deg, home.longitude_deg, home.altitude_m))
-        generators = sensors.spawn_generators(config.seed)
+        generators = sensors.spawn_generators(config.seed, config.sensors.instance)
         noise_free = config.sensors.noise_free
         self.imu = sensors.Imu(config.sensors.imu, generators["imu"], rates.sensor_hz, noise_free)
         # HIL_GPS.time_usec is UTC (PX4 copies it into its UTC time): the start epoch + simulation time.
@@ -819,7 +819,8 @@ class SimulationServer:
             return "GPS restored"
         if isinstance(command, faults.WindChange):
             self.wind = Wind(
-                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence
+                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence,
+                origin=self.wind.origin,
             )
             self.model = world.with_wind(self.model, self.wind)
             return f"wind mean now {list(command.mean)} m/s"
@@ -827,7 +828,9 @@ class SimulationServer:
             gust = Gust(
                 start=self.state.time, duration=command.duration_s, amplitude=np.array(command.amplitude)
             )
-            self.wind = Wind(mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence)
+            self.wind = Wind(
+                mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence, origin=self.wind.origin
+            )
             self.model = world.with_wind(self.model, self.wind)
             return f"gust {list(command.amplitude)} m/s over {command.duration_s:g} s"
         if isinstance(command, faults.TetherSnag):
