@@ -123,6 +123,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="set one parameter at start (repeatable; applied after --params)",
     )
     ap.add_argument(
+        "--sysid",
+        type=int,
+        metavar="N",
+        help="MAVLink system id (sets MAV_SYS_ID; PX4 SITL instance i is i+1; default 1)",
+    )
+    ap.add_argument(
         "--log-dir",
         type=Path,
         default=Path("logs"),
@@ -188,11 +194,16 @@ class Autopilot:
         self, args: argparse.Namespace, params: ParamTable, signing_key: bytes | None = None
     ) -> None:
         self.stack = FlightStack(params)
-        self.hil = HilLink(*args.sim)
+        system_id = params.get_int("MAV_SYS_ID")
+        self.hil = HilLink(*args.sim, system_id=system_id)
         face = make_face(args.personality)
         gcs_bind, gcs_remote = gcs_endpoints(args)
-        self.gcs_link = UdpLink("gcs", (gcs_bind, args.gcs_port), gcs_remote, dialect=face.dialect)
-        self.api_link = UdpLink("api", (args.bind, args.api_port), args.api_remote, dialect=face.dialect)
+        self.gcs_link = UdpLink(
+            "gcs", (gcs_bind, args.gcs_port), gcs_remote, system_id=system_id, dialect=face.dialect
+        )
+        self.api_link = UdpLink(
+            "api", (args.bind, args.api_port), args.api_remote, system_id=system_id, dialect=face.dialect
+        )
         self.gcs = MavlinkGcs(self.stack, self.gcs_link, self.api_link, signing_key=signing_key, face=face)
         self.flight_log = FlightLog(args.log_dir, self.stack)
         self.gcs.text_listeners.append(self.flight_log.on_text)
@@ -202,7 +213,7 @@ class Autopilot:
             self.selector.register(ls.link.sock, selectors.EVENT_READ, ls)
         self.tcp: TcpServer | None = None
         if args.personality == "ardupilot":
-            self.tcp = TcpServer((args.bind, args.tcp_port), face.dialect)
+            self.tcp = TcpServer((args.bind, args.tcp_port), face.dialect, system_id)
             self.selector.register(self.tcp.sock, selectors.EVENT_READ, "tcp")
         self.hil_registered = False
         self.hil_fd = -1
@@ -250,7 +261,8 @@ class Autopilot:
 
     def run(self) -> int:
         log.info(
-            "GCS link on UDP %d -> %s:%d, API link on UDP %d -> %s:%d, simulator %s:%d",
+            "system %d: GCS link on UDP %d -> %s:%d, API link on UDP %d -> %s:%d, simulator %s:%d",
+            self.gcs_link.mav.srcSystem,
             self.gcs_link.local_port,
             *self.gcs_link.remote,
             self.api_link.local_port,
@@ -315,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
-        params = load_params(args.params, args.param, args.airframe)
+        sysid = [f"MAV_SYS_ID={args.sysid}"] if args.sysid is not None else []
+        params = load_params(args.params, args.param + sysid, args.airframe)
     except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
         print(f"tethersim autopilot: {exc}", file=sys.stderr)
         return 2

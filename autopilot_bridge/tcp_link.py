@@ -106,13 +106,14 @@ class TcpLink:
 class TcpServer:
     """The listening socket; `accept` hands out new client links."""
 
-    def __init__(self, bind: tuple[str, int], dialect: ModuleType = mavlink) -> None:
+    def __init__(self, bind: tuple[str, int], dialect: ModuleType = mavlink, system_id: int = 1) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind(bind)
         self.sock.listen(8)
         self.sock.setblocking(False)
         self.dialect = dialect
+        self.system_id = system_id
 
     @property
     def local_port(self) -> int:
@@ -127,7 +128,7 @@ class TcpServer:
         except (BlockingIOError, InterruptedError, OSError):
             return None
         log.info("MAVLink TCP client %s:%d connected", *address)
-        return TcpLink(sock, address, self.dialect)
+        return TcpLink(sock, address, self.dialect, self.system_id)
 
     def close(self) -> None:
         self.sock.close()

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from sitl import config as config_module
+from sitl import fleet
 from sitl.config import ConfigError, SimConfig
 
 log = logging.getLogger("sitl.server_main")
@@ -68,6 +69,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--noise-free", action="store_true", help="exact sensors: no noise, bias or drift")
     parser.add_argument("--vehicle", help="vehicle name in the Zenoh keys (default drone1)")
+    parser.add_argument(
+        "--home-offset",
+        type=float,
+        nargs=2,
+        metavar=("NORTH", "EAST"),
+        help="m: this vehicle's home lies that far from the configured home, and samples the shared "
+        "turbulence there (several vehicles; tethersim up --vehicles sets it)",
+    )
+    parser.add_argument(
+        "--instance",
+        type=int,
+        default=0,
+        help="fleet instance, as PX4's -i: sensor noise of its own from the same seed (default 0)",
+    )
     parser.add_argument(
         "--zenoh-listen",
         action="append",
@@ -145,6 +160,9 @@ def apply_arguments(config: SimConfig, args: argparse.Namespace) -> SimConfig:
         changes["vehicle_name"] = args.vehicle
     config = dataclasses.replace(config, **changes)
     config_module.validate(config, "command line")
+    if args.home_offset is not None or args.instance:
+        north, east = args.home_offset if args.home_offset is not None else (0.0, 0.0)
+        config = fleet.place(config, north, east, args.instance)
     return config
 
 
