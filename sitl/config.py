@@ -155,6 +155,41 @@ class TetherConfig:
 
 
 @dataclass(frozen=True)
+class WinchConfig:
+    """The ground winch at the anchor (sitl.ground_winch): a drum that pays the tether out and reels it in.
+
+    Off by default: the tether then has the fixed length of [tether]. On, the deployed length starts at
+    `initial_length`, the tether is cut into links of tether.link_length and its mass follows
+    `linear_density`; the drum and its controllers are vehicle_model.winch (docs/physics.md, section 9).
+    """
+
+    enabled: bool = _doc("simulate the winch (the tether's length varies)", default=False)
+    initial_length: float = _doc("m of cable out at the start", default=3.0)
+    linear_density: float = _doc("kg/m of the cable", default=0.03)
+    fairlead_mass: float = _doc("kg, the drum node (the cable's exit, not cable)", default=0.05)
+    mode: str = _doc("'tension', 'rate', 'length', 'lock', 'relax' or 'retract'", default="tension")
+    tension: float = _doc("N, set tension of the 'tension' mode", default=3.0)
+    rate: float = _doc("m/s, line speed of the 'rate' mode (positive pays out)", default=0.0)
+    length: float = _doc("m, deployed length of the 'length' mode", default=5.0)
+    retract_rate: float = _doc("m/s, reel-in speed of the 'retract' mode", default=0.5)
+    radius: float = _doc("m, drum radius", default=0.1)
+    inertia: float = _doc("kg m^2, drum and motor (the wound cable is added)", default=0.02)
+    max_torque: float = _doc("N m, motor torque limit either way", default=5.0)
+    max_speed: float = _doc("m/s, motor line-speed limit", default=2.0)
+    brake_torque: float = _doc("N m, holding torque of the brake", default=10.0)
+    max_length: float = _doc("m, cable on the drum", default=100.0)
+    min_length: float = _doc("m, the shortest the winch reels in to", default=0.5)
+    viscous_drag: float = _doc("N m s/rad, bearings and free-spool drag", default=0.002)
+    status_hz: float = _doc("Hz of simulation time, WINCH_STATUS to the ground station", default=5.0)
+    mavlink: bool = _doc("serve the winch's MAVLink component (id 169) on UDP", default=True)
+    mavlink_host: str = _doc("address the winch's UDP socket binds to (loopback by default)",
+                             default="127.0.0.1")
+    mavlink_port: int = _doc("UDP port of the winch's socket (0: any free port)", default=0)
+    gcs_address: str = _doc("host:port the winch sends WINCH_STATUS to (the GCS port)",
+                            default="127.0.0.1:14550")
+
+
+@dataclass(frozen=True)
 class EnvironmentConfig:
     """Gravity, air and the ground plane z = 0."""
 
@@ -345,6 +380,7 @@ class SimConfig:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     rotors: RotorConfig = field(default_factory=RotorConfig)
     tether: TetherConfig = field(default_factory=TetherConfig)
+    winch: WinchConfig = field(default_factory=WinchConfig)
     environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
     wind: WindConfig = field(default_factory=WindConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
@@ -628,6 +664,8 @@ def validate(config: SimConfig, source: str = "config") -> None:
             "a hanging tether needs the vehicle in the air (> 0)",
         )
 
+    _validate_winch(config, need)
+
     e = config.environment
     non_negative(
         e, "environment", "gravity", "air_density", "node_contact_frequency", "node_contact_damping_ratio"
@@ -724,6 +762,25 @@ def validate(config: SimConfig, source: str = "config") -> None:
     need(z.mode in ZENOH_MODES, "zenoh.mode", f"expected one of {list(ZENOH_MODES)}, got {z.mode!r}")
     if z.config_file:
         need(Path(z.config_file).is_file(), "zenoh.config_file", f"file not found: {z.config_file!r}")
+
+
+def _validate_winch(config: SimConfig, need: Any) -> None:
+    """The winch's values through the drum's own checks (vehicle_model.winch), named by key."""
+    w = config.winch
+    if not w.enabled:
+        return
+    from sitl import ground_winch  # the drum's checks live with the drum
+
+    need(config.tether.anchored, "winch.enabled", "the winch needs an anchored tether (tether.anchored)")
+    need(config.tether.links > 0, "winch.enabled", "the winch needs a tether (tether.links >= 1)")
+    need(w.status_hz > 0, "winch.status_hz", f"expected a number > 0, got {w.status_hz!r}")
+    need(0 <= w.mavlink_port <= 65535, "winch.mavlink_port", f"expected 0..65535, got {w.mavlink_port!r}")
+    host, _, port = w.gcs_address.rpartition(":")
+    need(bool(host) and port.isdigit() and 0 < int(port) <= 65535, "winch.gcs_address",
+         f"expected 'host:port', got {w.gcs_address!r}")
+    problem = ground_winch.config_problem(config)
+    if problem is not None:
+        need(False, f"winch.{problem[0]}", problem[1])
 
 
 # ------------------------------------------------------------------------------------------ printing

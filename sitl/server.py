@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl import config as config_module
-from sitl import faults, magnetic, sensors, truth, utc, world
+from sitl import faults, ground_winch, magnetic, sensors, truth, utc, world
 from sitl.config import SimConfig
 from sitl.geodesy import Geodetic, LocalFrame
 from sitl.hil_link import HilLink, PollResult
@@ -82,7 +82,13 @@ class SimulationServer:
     ) -> None:
         self.config = config
         self.model = world.build_model(config)
-        self.state: State = world.initial_state(self.model, config)
+        # The ground winch (off by default): it owns the tether's variable length and steps the world.
+        self.winch = ground_winch.GroundWinch(config, self.model) if config.winch.enabled else None
+        self.winch_link = None
+        if self.winch is None:
+            self.state: State = world.initial_state(self.model, config)
+        else:
+            self.state = self.winch.initial_state(config, 1.0 / config.rates.physics_hz)
         self.rotors = world.build_rotors(config)
         self.motor_count = self.rotors.frame.count
         self.wind: Wind = self.model.environment.wind
@@ -222,6 +228,12 @@ class SimulationServer:
                 where,
                 zenoh_link.truth_key(name, "state"),
             )
+        if self.winch is not None and self.config.winch.mavlink:
+            from sitl.winch_link import WinchLink
+
+            self.winch_link = WinchLink(self.config.winch, self.config.link.system_id, self._on_winch_command)
+            log.info("winch (MAVLink component 169) on udp %s:%d, WINCH_STATUS to %s",
+                     *self.winch_link.address, self.config.winch.gcs_address)
         self._warm_up()
         self._open_link()
 
@@ -241,11 +253,12 @@ class SimulationServer:
         warm.hil_gps(0, 3, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 1.0, 1.0, 10)
         warm.hil_state_quaternion(0, np.array([1.0, 0, 0, 0]), zero, 0.0, 0.0, 0.0, zero, 0.0, zero)
         warm.heartbeat()
-        self.model.step(s, self.dt, 0.0, zero)
+        if self.winch is None:
+            self.model.step(s, self.dt, 0.0, zero)
         json.dumps(
             truth.state_payload(
                 self.config.vehicle_name,
-                self.model,
+                self._truth_model(s),
                 self._snapshot(),
                 self.tether_status,
                 self._run_status(),
@@ -270,6 +283,8 @@ class SimulationServer:
             self.zenoh_session = None
         if self.link is not None:
             self.link.close()
+        if self.winch_link is not None:
+            self.winch_link.close()
 
     def stop(self) -> None:
         self._stop.set()
@@ -322,6 +337,8 @@ class SimulationServer:
     def _idle(self) -> None:
         """The world stands still: serve connections, commands and a slow status."""
         self._handle(self.link.poll(_IDLE_POLL_S))
+        if self.winch_link is not None:
+            self.winch_link.serve(self.time_us, self.winch.reading(self.state), idle=True)
         now = time.perf_counter()
         if now - self._last_idle_publish >= _IDLE_STATUS_PERIOD_S:
             self._last_idle_publish = now
@@ -525,15 +542,21 @@ class SimulationServer:
         """
         state = self.state
         velocity_before = state.velocity.copy()
-        rotors, model = self.rotors, self.model
+        rotors = self.rotors
+        step = self.model.step if self.winch is None else self.winch.step  # the winch steps the tether
         dt = self.dt if (frame_us, steps) == (self.frame_us, self.steps) else frame_us * 1e-6 / steps
         try:
             for _ in range(steps):
                 rotors.step(u, dt)
                 thrust, moment = rotors.wrench()
-                state = model.step(state, dt, thrust, moment)
+                state = step(state, dt, thrust, moment)
         except SimulationDiverged as exc:
             self._diverge(exc)
+            return None
+        except ValueError as exc:  # the winch reeled the tether in to the drum
+            if self.winch is None:
+                raise
+            self._diverge(SimulationDiverged(str(exc)))
             return None
         self.state = state
         self.time_us += frame_us
@@ -627,7 +650,8 @@ class SimulationServer:
         if t_us >= self.next_truth_us:
             self.next_truth_us = _next_due(self.next_truth_us, self.truth_interval_us, t_us)
             snap = self._snapshot()
-            self.ring.append(_RingEntry(self.model, snap, _copy_tether(self.tether_status)))
+            tether = _copy_tether(self.tether_status)
+            self.ring.append(_RingEntry(self._truth_model(snap.state), snap, tether))
             # Thin out only when running faster than real time on purpose; a real-time loop that
             # catches up after a hiccup publishes every sample.
             fast = self.phase == LOCKSTEP or self.pacer.speed > 1.0
@@ -635,7 +659,14 @@ class SimulationServer:
                 self._last_truth_wall = now
                 self._publish_truth(snap)
 
+        if self.winch_link is not None:
+            self.winch_link.serve(t_us, self.winch.reading(self.state))
+
     # ================================================================== truth
+    def _truth_model(self, state: State) -> object:
+        """The model whose cut matches `state`: with the winch, the present length's."""
+        return self.model if self.winch is None else self.winch.model_of(state)
+
     def _snapshot(self) -> truth.Snapshot:
         rotors = self.rotors
         return truth.Snapshot(
@@ -648,6 +679,7 @@ class SimulationServer:
             rotors.thrusts(),
             rotors.health,
             self.model.wind_at(self.state.time).copy(),
+            None if self.winch is None else self.winch.reading(self.state).as_dict(),
         )
 
     def _run_status(self) -> truth.RunStatus:
@@ -722,7 +754,7 @@ class SimulationServer:
             return
         payload = truth.state_payload(
             self.config.vehicle_name,
-            self.model,
+            self._truth_model(snap.state),
             snap,
             self.tether_status,
             self._run_status(),
@@ -822,6 +854,8 @@ class SimulationServer:
                 mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence
             )
             self.model = world.with_wind(self.model, self.wind)
+            if self.winch is not None:
+                self.winch.with_wind(self.wind)
             return f"wind mean now {list(command.mean)} m/s"
         if isinstance(command, faults.WindGust):
             gust = Gust(
@@ -829,7 +863,11 @@ class SimulationServer:
             )
             self.wind = Wind(mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence)
             self.model = world.with_wind(self.model, self.wind)
+            if self.winch is not None:
+                self.winch.with_wind(self.wind)
             return f"gust {list(command.amplitude)} m/s over {command.duration_s:g} s"
+        if isinstance(command, (faults.TetherSnag, faults.TetherBreak)) and self.winch is not None:
+            raise ValueError("tether snag and break are not simulated with the winch (winch.enabled)")
         if isinstance(command, faults.TetherSnag):
             if not self.tether_status.attached or self.model.links == 0:
                 raise ValueError("no attached tether to snag")
@@ -845,6 +883,13 @@ class SimulationServer:
             self.tether_status.attached = False
             return "tether broke at the vehicle"
         raise ValueError(f"unsupported command {command!r}")  # pragma: no cover
+
+    def _on_winch_command(self, instance: float, action: float, length: float, rate: float) -> str:
+        """MAV_CMD_DO_WINCH from the winch's link (main thread): the new command, or WinchRefused."""
+        text = self.winch.do_winch(self.state, instance, action, length, rate)
+        log.info("winch command at t = %.3f s: %s", self.time_us * 1e-6, text)
+        self._event(text)
+        return text
 
     def _event(self, text: str) -> None:
         self.events.append({"time": self.time_us * 1e-6, "text": text})

@@ -60,6 +60,7 @@ class Snapshot:
     rotor_thrusts: np.ndarray
     motor_health: np.ndarray
     wind: np.ndarray
+    winch: dict | None = None  # sitl.ground_winch.WinchReading.as_dict(), when the winch is simulated
 
 
 @dataclass
@@ -145,6 +146,7 @@ def state_payload(
             "link_angles_rad": link_angles,
             "tension_at_vehicle": _vec(tension_vehicle),
             "tension_at_anchor": _vec(-on_last_node),
+            "winch": snap.winch,
         },
         "pacing": run.pacing,
         "link": run.link,
