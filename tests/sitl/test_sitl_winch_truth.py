@@ -69,7 +69,7 @@ def test_truth_carries_the_winch_and_follows_a_winch_command(tmp_path):
         assert w["speed_m_s"] == pytest.approx(0.8, abs=0.03)
         paid = w["deployed_length_m"] - before
         assert 0.4 * (later["time"] - mark) < paid <= 0.8 * (later["time"] - mark) + 0.01
-        assert later["tether"]["links"] > first["tether"]["links"]  # links split off at the drum
+        assert later["tether"]["links"] > switched["tether"]["links"]  # links split off at the drum
         subscriber.undeclare()
     finally:
         winch.close()
