@@ -105,6 +105,14 @@ def tilt_deg(rec: Recording) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.cos(roll) * np.cos(pitch), -1.0, 1.0)))
 
 
+# The tether-length criteria (issue 12): kind -> (column, bound, unit, what it measures).
+WINCH_CRITERIA = {
+    "min_tension": ("tension", "min", "N", "smallest tether force on the vehicle: never slack"),
+    "max_slack": ("tether_slack", "max", "m", "tether out beyond the straight line anchor-vehicle"),
+    "min_tether_length": ("tether_length", "min", "m", "shortest tether out"),
+}
+
+
 def _finite(values: np.ndarray) -> np.ndarray:
     return values[np.isfinite(values)]
 
@@ -213,6 +221,18 @@ def evaluate(
         return Verdict(
             name, kind, measured <= a["max_deg"], measured, a["max_deg"], "deg", window, "largest tilt"
         )
+    if kind in WINCH_CRITERIA:
+        column, compare, unit, detail = WINCH_CRITERIA[kind]
+        values = _finite(rec[column][inside])
+        if len(values) == 0:
+            return Verdict(name, kind, False, None, None, unit, window, f"no {column} in the window")
+        if compare == "min":
+            measured, bound = float(np.min(values)), a["min"]
+            passed = measured >= bound
+        else:
+            measured, bound = float(np.max(values)), a["max"]
+            passed = measured <= bound
+        return Verdict(name, kind, passed, measured, bound, unit, window, detail)
     raise ValueError(f"unknown criterion kind {kind!r}")  # pragma: no cover - spec.CRITERIA guards this
 
 

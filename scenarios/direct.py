@@ -26,7 +26,7 @@ from autopilot_bridge.topics import Setpoint
 from scenarios.recording import Recording, Sample, on_ground
 from scenarios.spec import Initial, Scenario
 from scenarios.timeline import Timeline
-from sitl import faults, world
+from sitl import faults, ground_winch, world
 from sitl.config import SimConfig
 from sitl.truth import euler_from_rotation, quaternion_from_rotation
 from vehicle_model import (
@@ -82,22 +82,36 @@ class DirectWorld:
     thrust: float = 0.0
     moment: np.ndarray = field(default_factory=lambda: np.zeros(3))
     applied: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    winch: ground_winch.GroundWinch | None = None  # [winch] on: it steps the tether; `model` is its cut
 
     @classmethod
     def build(cls, config: SimConfig, start: Initial) -> DirectWorld:
         model = world.build_model(config)
+        if config.winch.enabled:  # the spec allows only a landed start with an anchored tether
+            winch = ground_winch.GroundWinch(config, model)
+            state = winch.initial_state(config, 1.0 / config.rates.physics_hz)
+            return cls(winch.model_of(state), world.build_rotors(config), state, model.environment.wind,
+                       winch=winch)
         return cls(
             model, world.build_rotors(config), initial_state(model, config, start), model.environment.wind
         )
 
     def frame(self, commands: np.ndarray, steps: int, dt: float) -> None:
         """`steps` physics steps with the motor commands held (raises SimulationDiverged)."""
-        rotors, model, state = self.rotors, self.model, self.state
+        rotors, state = self.rotors, self.state
+        step = self.model.step if self.winch is None else self.winch.step
         for _ in range(steps):
             rotors.step(commands, dt)
             self.thrust, self.moment = rotors.wrench()
-            state = model.step(state, dt, self.thrust, self.moment)
+            try:
+                state = step(state, dt, self.thrust, self.moment)
+            except ValueError as exc:  # the winch reeled the tether in to the drum
+                if self.winch is None:
+                    raise
+                raise SimulationDiverged(str(exc), state.time) from None
         self.state = state
+        if self.winch is not None:
+            self.model = self.winch.model_of(state)
         self.applied = np.array(commands, dtype=float)
 
     def apply(self, command: faults.Command) -> str | None:
@@ -107,17 +121,23 @@ class DirectWorld:
             if command.motor > count:
                 return f"motor must be 1..{count}, got {command.motor}"
             self.rotors.set_health(command.motor - 1, command.factor)
+        elif isinstance(command, (faults.TetherSnag, faults.TetherBreak)) and self.winch is not None:
+            return "tether snag and break are not simulated with the winch (winch.enabled)"
         elif isinstance(command, faults.WindChange):
             self.wind = Wind(
                 mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence
             )
             self.model = world.with_wind(self.model, self.wind)
+            if self.winch is not None:
+                self.winch.with_wind(self.wind)
         elif isinstance(command, faults.WindGust):
             gust = Gust(
                 start=self.state.time, duration=command.duration_s, amplitude=np.array(command.amplitude)
             )
             self.wind = Wind(mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence)
             self.model = world.with_wind(self.model, self.wind)
+            if self.winch is not None:
+                self.winch.with_wind(self.wind)
         elif isinstance(command, faults.TetherSnag):
             if not self.attached or self.model.links == 0:
                 return "no attached tether to snag"
@@ -444,6 +464,8 @@ def run_direct(scenario: Scenario, progress: Callable[[float], None] | None = No
     if hovering:
         timeline.target = state.position.copy()
     links = world_.model.links
+    if world_.winch is not None:  # room for every link the drum's cable can make
+        links = math.ceil(config.winch.max_length / config.tether.link_length) + 1
     recording = Recording(links=links, motors=len(world_.rotors.speeds))
     frame_s = 1.0 / config.rates.sensor_hz
     steps = config.steps_per_frame
@@ -517,6 +539,8 @@ def _sample(
     pilot: DirectPilot,
 ) -> Sample:
     q = state.link_directions
+    anchor = model.tether.anchor if model.links and model.tether.anchor is not None else np.full(3, math.nan)
+    reading = world_.winch.reading(state) if world_.winch is not None else None
     return Sample(
         time=now,
         position=state.position.copy(),
@@ -535,4 +559,8 @@ def _sample(
         landed=on_ground(state.position, state.velocity, model.vehicle.gear_height),
         mode=PX4_MODE[pilot.mode],
         nodes=model.node_positions(state),
+        tether_length=model.tether.length if model.links else 0.0,
+        winch_speed=reading.speed if reading else math.nan,
+        winch_tension=reading.tension if reading else math.nan,
+        anchor=np.array(anchor, dtype=float),
     )

@@ -19,6 +19,11 @@ Columns (units in the name's documentation, docs/scenarios.md):
     wind_north, ..._down          m/s, the air's velocity
     armed                         0 or 1, as the autopilot's motor outputs say
     landed                        0 or 1: the vehicle stands still on its gear (recording.on_ground)
+    tether_length                 m of tether out (with [winch]: the deployed length, varying)
+    tether_slack                  m, tether_length minus the straight distance from the anchor to the vehicle
+    winch_speed                   m/s, the drum's line speed, positive paying out (NaN: no winch)
+    winch_tension                 N, tension at the drum, its load cell (NaN: no winch)
+    anchor_north, ..._down        m, NED, where the tether is held (the winch; NaN: a free end)
     mode                          the flight mode, PX4's name (TAKEOFF, HOLD, LAND, ...)
 Links that no longer exist (a snag shortens the tether, a break removes it) read NaN.
 """
@@ -62,6 +67,8 @@ def column_names(links: int, motors: int) -> list[str]:
     names += ["tension_north", "tension_east", "tension_down", "tension"]
     names += [f"motor_{i + 1}" for i in range(motors)]
     names += ["thrust", "wind_north", "wind_east", "wind_down", "armed", "landed"]
+    names += ["tether_length", "tether_slack", "winch_speed", "winch_tension"]
+    names += ["anchor_north", "anchor_east", "anchor_down"]
     return names
 
 
@@ -86,6 +93,10 @@ class Sample:
     landed: bool
     mode: str
     nodes: np.ndarray  # (links + 1, 3) NED positions, row 0 the vehicle
+    tether_length: float = math.nan  # m out (the winch's deployed length when there is one)
+    winch_speed: float = math.nan  # m/s, positive paying out
+    winch_tension: float = math.nan  # N at the drum
+    anchor: np.ndarray = field(default_factory=lambda: np.full(3, math.nan))  # NED, m
 
 
 REST_MARGIN = 0.05  # m above its resting height that still counts as standing on the gear
@@ -99,6 +110,11 @@ def on_ground(position: np.ndarray, velocity: np.ndarray, gear_height: float) ->
     autopilot's own landed detector says (it decides when to disarm).
     """
     return bool(-position[2] <= gear_height + REST_MARGIN and float(np.linalg.norm(velocity)) < REST_SPEED)
+
+
+def slack(s: Sample) -> float:
+    """Tether out beyond the straight line from the anchor to the vehicle (m); NaN without an anchor."""
+    return float(s.tether_length - np.linalg.norm(s.position - s.anchor))
 
 
 def position_error(position: np.ndarray, target: np.ndarray) -> float:
@@ -156,6 +172,8 @@ class Recording:
                 [s.thrust],
                 s.wind,
                 [float(s.armed), float(s.landed)],
+                [s.tether_length, slack(s), s.winch_speed, s.winch_tension],
+                s.anchor,
             ]
         )
         self._rows.append(row)

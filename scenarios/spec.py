@@ -27,7 +27,7 @@ from sitl.config import describe_value
 
 MODES = ("sitl", "direct")
 # Sections of the physics server's configuration a scenario may override, checked by sitl.config.
-SIM_SECTIONS = ("home", "vehicle", "rotors", "tether", "environment", "wind", "sensors", "rates")
+SIM_SECTIONS = ("home", "vehicle", "rotors", "tether", "winch", "environment", "wind", "sensors", "rates")
 SIM_SCALARS = ("preset", "vehicle_name")
 # Sections the runner owns: a scenario may not set them, and is told why.
 RUNNER_OWNED = {
@@ -231,6 +231,9 @@ CRITERIA: dict[str, dict[str, tuple[Any, Any]]] = {
     "landed_disarmed": {},
     "min_altitude": {"min": (_any_number, REQUIRED)},
     "max_tilt": {"max_deg": (_positive, REQUIRED)},
+    "min_tension": {"min": (_any_number, REQUIRED)},
+    "max_slack": {"max": (_positive, REQUIRED)},
+    "min_tether_length": {"min": (_positive, REQUIRED)},
 }
 CRITERION_COMMON = ("kind", "name", *WINDOW_KEYS)
 

@@ -556,7 +556,7 @@ class SimulationServer:
         except ValueError as exc:  # the winch reeled the tether in to the drum
             if self.winch is None:
                 raise
-            self._diverge(SimulationDiverged(str(exc)))
+            self._diverge(SimulationDiverged(str(exc), self.state.time))
             return None
         self.state = state
         self.time_us += frame_us
