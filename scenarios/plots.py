@@ -102,6 +102,28 @@ def tension(rec: Recording, path: Path, title: str) -> Path:
     return _save(fig, path)
 
 
+def winch(rec: Recording, path: Path, title: str) -> Path:
+    """The ground winch: length out against altitude, line speed, tension at the drum and at the vehicle."""
+    t = rec.time
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    axes[0].plot(t, rec["tether_length"], color="k", label="tether out")
+    axes[0].plot(t, rec["altitude"], linewidth=0.8, label="altitude")
+    axes[0].plot(t, rec["tether_slack"], linewidth=0.8, label="slack (out - straight line)")
+    axes[0].set_ylabel("m")
+    axes[0].legend(loc="best", fontsize=8)
+    axes[0].set_title(f"{title}: the winch")
+    axes[1].plot(t, rec["winch_speed"], color="tab:blue")
+    axes[1].set_ylabel("line speed (m/s, + pays out)")
+    axes[2].plot(t, rec["winch_tension"], label="at the drum")
+    axes[2].plot(t, rec["tension"], label="at the vehicle")
+    axes[2].set_ylabel("tension (N)")
+    axes[2].set_xlabel("Time (s)")
+    axes[2].legend(loc="best", fontsize=8)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
 def tether_shape(rec: Recording, path: Path, title: str, count: int) -> Path:
     """Snapshots of the tether: side view (north, altitude) and top view (east, north)."""
     nodes = rec.nodes
@@ -138,6 +160,8 @@ def all_figures(rec: Recording, out_dir: Path, title: str, snapshots: int) -> di
     if rec.links:
         figures["link_angles"] = link_angles(rec, out_dir / "link_angles.png", title)
     figures["tension"] = tension(rec, out_dir / "tension.png", title)
+    if rec.has("winch_speed") and np.any(np.isfinite(rec["winch_speed"])):
+        figures["winch"] = winch(rec, out_dir / "winch.png", title)
     if rec.links and snapshots:
         figures["tether_shape"] = tether_shape(rec, out_dir / "tether_shape.png", title, snapshots)
     return figures
