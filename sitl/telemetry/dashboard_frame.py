@@ -42,6 +42,15 @@ def _norm(v: Sequence[float] | None) -> float | None:
     return None if v is None else math.sqrt(sum(x * x for x in v))
 
 
+def _winch(winch: Any) -> dict[str, Any]:
+    """The ground winch's numbers for the page (all None without a winch)."""
+    w = winch if isinstance(winch, Mapping) else {}
+    mode = w.get("mode")
+    return {"winch_length": _finite(w.get("deployed_length_m")), "winch_speed": _finite(w.get("speed_m_s")),
+            "winch_tension": _finite(w.get("tension_n")),
+            "winch_mode": mode if isinstance(mode, str) else None}
+
+
 def rotation_from_quaternion(q: Sequence[float]) -> list[list[float]]:
     """Rotation matrix body FRD -> NED of a unit quaternion (w, x, y, z)."""
     w, x, y, z = q
@@ -134,6 +143,7 @@ class FrameBuilder:
             "link_angles": angles,
             "tension_vehicle": _norm(_vector(tether.get("tension_at_vehicle"))),
             "tension_anchor": _norm(_vector(tether.get("tension_at_anchor"))),
+            **_winch(tether.get("winch")),
             "motors": commands,
             "rtf": self._real_time_factor(truth, received),
         }

@@ -104,7 +104,8 @@ def test_direct_climb_pays_out_at_the_climb_rate_and_records_the_winch():
         "mode": "direct",
         "winch": {"enabled": True, "initial_length": 2.0, "max_length": 20.0},
         "steps": [{"action": "wait", "duration": 2.0}, {"action": "arm"},
-                  {"action": "takeoff", "altitude": 6.0, "name": "climb"}, {"action": "hold", "duration": 1.0}],
+                  {"action": "takeoff", "altitude": 6.0, "name": "climb"},
+                  {"action": "hold", "duration": 1.0}],
     })
     rec = run_direct(scenario).recording
     assert rec.links == 41  # room for every link 20 m of cable makes
@@ -123,3 +124,19 @@ def test_direct_climb_pays_out_at_the_climb_rate_and_records_the_winch():
     assert np.all(rec["winch_speed"][climbing] > 0.3)
     assert np.all(np.abs(rec["winch_tension"][climbing] - 3.0) < 1.0)  # the set tension at the drum
     assert np.all(rec["tension"][climbing] > rec["winch_tension"][climbing])  # plus the cable's weight
+
+
+def test_dashboard_frame_shows_the_winch_from_truth(winch_on_ground):
+    from sitl import truth
+    from sitl.telemetry.dashboard_frame import FrameBuilder
+
+    w, s = winch_on_ground
+    reading = w.reading(s)
+    snap = truth.Snapshot(0, s, 0.0, np.zeros(3), np.zeros(4), np.zeros(4), np.zeros(4), np.ones(4),
+                          np.zeros(3), reading.as_dict())
+    payload = truth.state_payload("v", w.model_of(s), snap, truth.TetherStatus(), truth.RunStatus(),
+                                  (47.0, 8.0, 488.0))
+    frame = FrameBuilder("v").build(1.0, payload, 1.0, {}, {})
+    assert frame["winch_length"] == pytest.approx(reading.deployed)
+    assert frame["winch_mode"] == reading.mode and frame["winch_tension"] == pytest.approx(reading.tension)
+    assert FrameBuilder("v").build(1.0, {**payload, "tether": {}}, 1.0, {}, {})["winch_mode"] is None

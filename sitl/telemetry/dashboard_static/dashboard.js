@@ -23,7 +23,10 @@ const CHARTS = [
       .map(i => [`link ${i + 1}`, g => at(g.link_angles, i)]);
   }},
   {id: "tension", title: "tether tension (N)", traces: () => [
-    ["at vehicle", f => f.tension_vehicle], ["at anchor", f => f.tension_anchor]]},
+    ["at vehicle", f => f.tension_vehicle], ["at anchor", f => f.tension_anchor],
+    ["at the winch drum", f => f.winch_tension]]},
+  {id: "winch", title: "winch: cable out (m) and line speed (m/s, + pays out)", traces: () => [
+    ["cable out", f => f.winch_length], ["line speed", f => f.winch_speed, "solid", "y2"]]},
   {id: "motors", title: "motor commands (0..1)", traces: f =>
     (f.motors || []).map((_, i) => [`motor ${i + 1}`, g => at(g.motors, i)])},
   {id: "mode", title: "mode and armed", traces: () => [
@@ -72,6 +75,7 @@ function showValues(f) {
   setText("altitude", fixed(f.altitude, 2));
   setText("position-error", fixed(f.position_error_norm, 2));
   setText("tension", fixed(f.tension_vehicle, 2));
+  setText("winch", f.winch_mode == null ? "–" : `${f.winch_mode} ${fixed(f.winch_length, 1)} m`);
   setText("rtf", fixed(f.rtf, 2));
   setText("sim-status", f.sim_status ?? "–");
   const ages = [f.truth_age, f.mavlink_age].filter(a => typeof a === "number");
