@@ -140,3 +140,10 @@ def test_dashboard_frame_shows_the_winch_from_truth(winch_on_ground):
     assert frame["winch_length"] == pytest.approx(reading.deployed)
     assert frame["winch_mode"] == reading.mode and frame["winch_tension"] == pytest.approx(reading.tension)
     assert FrameBuilder("v").build(1.0, {**payload, "tether": {}}, 1.0, {}, {})["winch_mode"] is None
+
+
+def test_the_example_config_turns_the_winch_on():
+    from pathlib import Path
+
+    config = sim_config.load(Path(__file__).resolve().parents[2] / "examples" / "winch.toml")
+    assert config.winch.enabled and config.winch.mode == "tension" and config.tether.anchored
