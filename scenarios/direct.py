@@ -463,9 +463,7 @@ def run_direct(scenario: Scenario, progress: Callable[[float], None] | None = No
     )
     if hovering:
         timeline.target = state.position.copy()
-    links = world_.model.links
-    if world_.winch is not None:  # room for every link the drum's cable can make
-        links = math.ceil(config.winch.max_length / config.tether.link_length) + 1
+    links = ground_winch.most_links(config) if world_.winch is not None else world_.model.links
     recording = Recording(links=links, motors=len(world_.rotors.speeds))
     frame_s = 1.0 / config.rates.sensor_hz
     steps = config.steps_per_frame

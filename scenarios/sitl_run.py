@@ -28,7 +28,7 @@ from scenarios.recording import Recording, Sample, on_ground
 from scenarios.spec import PARAM_SPECS, Scenario
 from scenarios.timeline import Timeline
 from scenarios.truth_feed import TruthFeed
-from sitl import faults
+from sitl import faults, ground_winch
 from sitl.geodesy import Geodetic, LocalFrame
 
 log = logging.getLogger("scenarios.sitl")
@@ -191,6 +191,10 @@ def _sample(truth: dict, target: np.ndarray, mode: str, gear_height: float) -> S
         landed=on_ground(position, velocity, gear_height),
         mode=mode,
         nodes=nodes,
+        tether_length=float(tether["length_m"]),
+        winch_speed=float(tether["winch"]["speed_m_s"]) if tether.get("winch") else math.nan,
+        winch_tension=float(tether["winch"]["tension_n"]) if tether.get("winch") else math.nan,
+        anchor=np.array(tether["anchor"] if tether.get("anchor") else [math.nan] * 3, dtype=float),
     )
 
 
@@ -215,7 +219,7 @@ def run_sitl(
     timeline = Timeline(
         scenario.steps, home=home.copy(), acceptance=(params["NAV_ACC_RAD"], params["NAV_MC_ALT_RAD"])
     )
-    links = config.tether.links
+    links = ground_winch.most_links(config)  # a winch's tether grows links as it pays out
     recording = Recording(links=links, motors=4)
     interval_us = round(1e6 / server.rates.truth_hz)
     end_s = scenario.duration

@@ -739,4 +739,7 @@ def airframe_params(config: sim_config.SimConfig) -> dict[str, float]:
     }
     if t.links and t.links * t.link_length > PARAM_SPECS["TET_REACH_MARGIN"].default + 0.5:
         out["TET_LENGTH"] = t.links * t.link_length
+    if config.winch.enabled:  # the reach is the drum's cable; the weight at the start is what is out
+        out["TET_LENGTH"] = config.winch.max_length
+        out["TET_MASS"] = config.winch.linear_density * config.winch.initial_length
     return out

@@ -88,7 +88,11 @@ def server_config(
     if not gps.utc_start:
         gps = dataclasses.replace(gps, utc_start=SCENARIO_UTC_START)
     sensors = dataclasses.replace(config.sensors, gps=gps)
-    return dataclasses.replace(config, link=link, zenoh=zenoh, rates=rates, log=logs, sensors=sensors)
+    # The winch's MAVLink component talks to the runner's ground station (its WINCH_STATUS in flight.tlog).
+    winch = dataclasses.replace(config.winch, mavlink_host="127.0.0.1", mavlink_port=0,
+                                gcs_address=f"127.0.0.1:{ports.gcs}")
+    return dataclasses.replace(config, link=link, zenoh=zenoh, rates=rates, log=logs, sensors=sensors,
+                               winch=winch)
 
 
 def params_toml(params: ParamTable) -> str:

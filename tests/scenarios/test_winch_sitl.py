@@ -1,0 +1,41 @@
+"""winch_climb on the real stack (physics server with the winch, autopilot, MAVLink ground station):
+it passes its criteria in sitl mode too, and the ground station's flight.tlog holds the winch's
+WINCH_STATUS (component 169) at >= 2 Hz of simulated time, its line length following the climb."""
+
+from __future__ import annotations
+
+import itertools
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+from scenarios import Scenario, run
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.integration
+def test_winch_climb_passes_in_sitl_with_winch_status_in_the_tlog(tmp_path: Path) -> None:
+    result = run(Scenario.load(ROOT / "scenarios" / "library" / "winch_climb.toml"), tmp_path, mode="sitl",
+                 progress=False, plots=False)
+    failed = [f"{v.name}: {v.measured} vs {v.threshold}" for v in result.verdicts if not v.passed]
+    assert result.passed, failed
+
+    log = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
+    statuses = []
+    while (msg := log.recv_match(type="WINCH_STATUS")) is not None:
+        statuses.append(msg)
+    assert statuses and all((m.get_srcSystem(), m.get_srcComponent()) == (1, 169) for m in statuses)
+    stamps = np.array([m.time_usec for m in statuses[1:]]) * 1e-6  # [0]: the waiting server's
+    assert max(b - a for a, b in itertools.pairwise(stamps)) <= 0.5  # >= 2 Hz throughout
+    assert stamps[-1] >= result.time[-1] - 1.0  # to the end of the flight
+    # The status's line length is the truth's deployed length at the same simulated time.
+    lengths = np.array([m.line_length for m in statuses[1:]])
+    truth = np.interp(stamps, result.time, result.series["tether_length"])
+    assert np.max(np.abs(lengths - truth)) < 0.1
+    assert lengths.max() > 29.5 and lengths[0] < 3.5
