@@ -139,6 +139,7 @@ class GroundWinch:
         self.tether = ReelingTether(model.vehicle, model.tether, model.environment, reel_params(config))
         self.output = WinchOutput(0.0, self.command.mode, self.command.mode == "lock")
         self.measured = 0.0
+        self._cut: tuple[tuple, TetheredMulticopter] | None = None
 
     # ---------------------------------------------------------------- the world
     def initial_state(self, config: SimConfig, dt: float) -> State:
@@ -162,12 +163,17 @@ class GroundWinch:
         return s
 
     def model_of(self, s: State) -> TetheredMulticopter:
-        """The fixed-length model of the present cut (node positions, forces, shape for truth)."""
-        return self.tether.model_of(s)
+        """The fixed-length model of the present cut (node positions, forces, shape for truth); the same
+        instant asked twice (the truth sample and the divergence ring) builds it once."""
+        key = (s.time, s.links, s.reel_length)
+        if self._cut is None or self._cut[0] != key:
+            self._cut = (key, self.tether.model_of(s))
+        return self._cut[1]
 
     def with_wind(self, wind: Wind) -> None:
         env = dataclasses.replace(self.tether.environment, wind=wind)
         self.tether = ReelingTether(self.tether.vehicle, self.tether.tether, env, self.tether.reel)
+        self._cut = None
 
     def reading(self, s: State) -> WinchReading:
         deployed = self.tether.deployed_length(s)
