@@ -910,7 +910,7 @@ class SimulationServer:
                     "duration": self.wind.gust.duration,
                     "amplitude": self.wind.gust.amplitude.tolist(),
                 },
-                "tether_links": self.model.links,
+                "tether_links": self._truth_model(self.state).links,
                 "tether_attached": self.tether_status.attached,
                 "tether_snagged": self.tether_status.snagged,
                 "anchor": None
