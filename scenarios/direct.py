@@ -125,7 +125,8 @@ class DirectWorld:
             return "tether snag and break are not simulated with the winch (winch.enabled)"
         elif isinstance(command, faults.WindChange):
             self.wind = Wind(
-                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence
+                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence,
+                origin=self.wind.origin,
             )
             self.model = world.with_wind(self.model, self.wind)
             if self.winch is not None:
@@ -134,7 +135,9 @@ class DirectWorld:
             gust = Gust(
                 start=self.state.time, duration=command.duration_s, amplitude=np.array(command.amplitude)
             )
-            self.wind = Wind(mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence)
+            self.wind = Wind(
+                mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence, origin=self.wind.origin
+            )
             self.model = world.with_wind(self.model, self.wind)
             if self.winch is not None:
                 self.winch.with_wind(self.wind)

@@ -217,7 +217,14 @@ class WindConfig:
     gust_duration: float = _doc("s", default=2.0)
     turbulence_intensity: float = _doc("m/s RMS per axis; 0: no turbulence", default=0.0)
     turbulence_length_scale: float = _doc("m, Dryden length scale", default=50.0)
-    turbulence_reference_speed: float = _doc("m/s, converts the spatial spectrum to time", default=5.0)
+    turbulence_reference_speed: float = _doc(
+        "m/s, converts the spatial spectrum to time; the speed the frozen turbulence moves downwind",
+        default=5.0,
+    )
+    field_origin: tuple[float, float, float] = _doc(
+        "m, NED, where home lies in the turbulence field several vehicles share (tethersim up --vehicles)",
+        default=(0.0, 0.0, 0.0),
+    )
 
 
 @dataclass(frozen=True)
@@ -288,6 +295,11 @@ class SensorsConfig:
     """All sensor models. `noise_free` zeroes every noise, bias, drift and vibration (for tests)."""
 
     noise_free: bool = _doc("exact sensors", default=False)
+    instance: int = _doc(
+        "fleet instance: each vehicle of a fleet draws its own noise from the one seed "
+        "(the wind does not: it is shared); 0: a single vehicle",
+        default=0,
+    )
     imu: ImuConfig = field(default_factory=ImuConfig)
     mag: MagConfig = field(default_factory=MagConfig)
     baro: BaroConfig = field(default_factory=BaroConfig)
@@ -684,6 +696,7 @@ def validate(config: SimConfig, source: str = "config") -> None:
         f"expected -90..90, got {s.mag.inclination_deg!r}",
     )
     non_negative(s.baro, "sensors.baro", "noise_pa", "drift_pa_per_sqrt_s")
+    need(0 <= s.instance < 256, "sensors.instance", f"expected 0..255, got {s.instance!r}")
     g = s.gps
     non_negative(
         g,
