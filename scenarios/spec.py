@@ -822,4 +822,7 @@ def airframe_params(config: sim_config.SimConfig) -> dict[str, float]:
     if config.winch.enabled:  # the reach is the drum's cable; the weight at the start is what is out
         out["TET_LENGTH"] = config.winch.max_length
         out["TET_MASS"] = config.winch.linear_density * config.winch.initial_length
+        # Climb and descend no faster than the drum can pay out and reel in.
+        for name in ("MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TKO_SPEED", "MPC_LAND_SPEED"):
+            out[name] = min(PARAM_SPECS[name].default, config.winch.max_speed)
     return out

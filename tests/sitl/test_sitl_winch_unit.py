@@ -147,3 +147,16 @@ def test_the_example_config_turns_the_winch_on():
 
     config = sim_config.load(Path(__file__).resolve().parents[2] / "examples" / "winch.toml")
     assert config.winch.enabled and config.winch.mode == "tension" and config.tether.anchored
+
+
+def test_a_scenario_configures_the_autopilot_to_its_winch():
+    scenario = Scenario.from_dict({"name": "w", "mode": "direct", "steps": [{"action": "arm"}],
+                                   "winch": {"enabled": True, "max_speed": 0.8, "max_length": 60.0}})
+    params = scenario.autopilot_params()
+    assert params["TET_LENGTH"] == 60.0  # the reach limit: all the drum's cable
+    for name in ("MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TKO_SPEED"):
+        assert params[name] == pytest.approx(0.8)  # no faster than the drum
+    assert params["MPC_LAND_SPEED"] == pytest.approx(0.7)  # already slower: kept
+    plain = Scenario.from_dict({"name": "p", "mode": "direct", "steps": [{"action": "arm"}]})
+    plain = plain.autopilot_params()
+    assert plain["MPC_TKO_SPEED"] == 1.5 and plain["TET_LENGTH"] == 10.0
