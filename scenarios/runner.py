@@ -27,8 +27,25 @@ from scenarios.timeline import StepRecord
 log = logging.getLogger("scenarios.runner")
 
 
+class _Verdicts:
+    """What a single run and a fleet's run answer alike: the exit code and a criterion by name."""
+
+    passed: bool
+    verdicts: list[judge.Verdict]
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.passed else 1
+
+    def verdict(self, name: str) -> judge.Verdict:
+        for v in self.verdicts:
+            if v.name == name:
+                return v
+        raise KeyError(f"no criterion named {name!r}; criteria: {[v.name for v in self.verdicts]}")
+
+
 @dataclass
-class Result:
+class Result(_Verdicts):
     """What a run gives back: pass/fail, each criterion, the metrics, the time series and the files."""
 
     scenario: Scenario
@@ -53,15 +70,6 @@ class Result:
     def time(self) -> np.ndarray:
         return self.recording.time
 
-    @property
-    def exit_code(self) -> int:
-        return 0 if self.passed else 1
-
-    def verdict(self, name: str) -> judge.Verdict:
-        for v in self.verdicts:
-            if v.name == name:
-                return v
-        raise KeyError(f"no criterion named {name!r}; criteria: {[v.name for v in self.verdicts]}")
 
 
 class StderrProgress:
@@ -252,7 +260,7 @@ def _write_flight_mcap(scenario: Scenario, rec: Recording, path: Path, mavlink: 
 
 
 @dataclass
-class FleetResult:
+class FleetResult(_Verdicts):
     """A fleet's run: one Result per vehicle (files in OUT/<vehicle>/), and the fleet's verdict."""
 
     scenario: Scenario
@@ -281,15 +289,6 @@ class FleetResult:
     def failure(self) -> str:
         return "; ".join(f"{name}: {r.failure}" for name, r in self.vehicles.items() if r.failure)
 
-    @property
-    def exit_code(self) -> int:
-        return 0 if self.passed else 1
-
-    def verdict(self, name: str) -> judge.Verdict:
-        for v in self.verdicts:
-            if v.name == name:
-                return v
-        raise KeyError(f"no criterion named {name!r}; criteria: {[v.name for v in self.verdicts]}")
 
 
 def _run_fleet(scenario: Scenario, out: Path, speed: float | None, ticker: Callable[[float], None] | None,
