@@ -111,28 +111,14 @@ class ArduPilotJsonServer(SimulationServer):
             *self.link.address,
         )
 
-    def run(self, duration_s: float | None = None) -> int:
-        """Answer servo packets until stopped (or `duration_s` of simulation time); 0, or 3 if diverged."""
-        if self.link is None:
-            self.open()
-        self._raise_priority()
-        self._update_running_json()
-        end_us = None if duration_s is None else round(duration_s * 1e6)
-        try:
-            while not self._stop.is_set():
-                if end_us is not None and self.time_us >= end_us:
-                    break
-                self._apply_commands()
-                packets = self.link.receive(_IDLE_POLL_S)
-                for data, sender in packets:
-                    self._on_packet(data, sender)
-                if not packets:
-                    self._idle_status()
-                self._status_log()
-        finally:
-            self._final_report()
-            self.close()
-        return 3 if self.phase == DIVERGED else 0
+    def _serve_once(self) -> None:
+        """Answer the servo packets that arrived; the loop around it is the PX4 server's."""
+        packets = self.link.receive(_IDLE_POLL_S)
+        for data, sender in packets:
+            self._on_packet(data, sender)
+        if not packets:
+            self._idle_status()
+        self._status_log()
 
     def _idle_status(self) -> None:
         now = time.perf_counter()

@@ -309,16 +309,20 @@ class SimulationServer:
                 if end_us is not None and self.time_us >= end_us:
                     break
                 self._apply_commands()
-                if self.phase in (WAITING, DIVERGED):
-                    self._idle()
-                    continue
-                if self._wait_for_frame():
-                    self._frame()
-                self._status_log()
+                self._serve_once()
         finally:
             self._final_report()
             self.close()
         return 3 if self.phase == DIVERGED else 0
+
+    def _serve_once(self) -> None:
+        """One turn of the loop on the PX4 link: a frame when one is due (other protocols override it)."""
+        if self.phase in (WAITING, DIVERGED):
+            self._idle()
+            return
+        if self._wait_for_frame():
+            self._frame()
+        self._status_log()
 
     def _raise_priority(self) -> None:
         """Opt-in real-time scheduling of this (the frame loop's) thread; Zenoh's threads keep theirs."""
