@@ -29,7 +29,7 @@ from scenarios.recording import Recording, Sample, on_ground
 from scenarios.spec import PARAM_SPECS, Scenario
 from scenarios.timeline import Timeline
 from scenarios.truth_feed import TruthFeed
-from sitl import faults
+from sitl import faults, ground_winch
 from sitl.geodesy import Geodetic, LocalFrame
 
 log = logging.getLogger("scenarios.sitl")
@@ -216,6 +216,10 @@ def _sample(truth: dict, target: np.ndarray, mode: str, gear_height: float) -> S
         landed=on_ground(position, velocity, gear_height),
         mode=mode,
         nodes=nodes,
+        tether_length=float(tether["length_m"]),
+        winch_speed=float(tether["winch"]["speed_m_s"]) if tether.get("winch") else math.nan,
+        winch_tension=float(tether["winch"]["tension_n"]) if tether.get("winch") else math.nan,
+        anchor=np.array(tether["anchor"] if tether.get("anchor") else [math.nan] * 3, dtype=float),
     )
 
 
@@ -451,7 +455,7 @@ class VehicleRun:
         gcs.close()
         if self.feed is not None:
             self.feed.close()
-        recording = Recording(links=self.config.tether.links, motors=4)
+        recording = Recording(links=ground_winch.most_links(self.config), motors=4)  # a winch grows links
         final = self.state["latest"]["time_usec"] if self.state["latest"] is not None else 0
         target_index, targets = 0, self.targets
         for t in sorted(k for k in self.truths if k <= final):

@@ -28,7 +28,7 @@ from sitl.config import describe_value
 
 MODES = ("sitl", "direct")
 # Sections of the physics server's configuration a scenario may override, checked by sitl.config.
-SIM_SECTIONS = ("home", "vehicle", "rotors", "tether", "environment", "wind", "sensors", "rates")
+SIM_SECTIONS = ("home", "vehicle", "rotors", "tether", "winch", "environment", "wind", "sensors", "rates")
 SIM_SCALARS = ("preset", "vehicle_name")
 # Sections the runner owns: a scenario may not set them, and is told why.
 RUNNER_OWNED = {
@@ -238,6 +238,9 @@ CRITERIA: dict[str, dict[str, tuple[Any, Any]]] = {
     "landed_disarmed": {},
     "min_altitude": {"min": (_any_number, REQUIRED)},
     "max_tilt": {"max_deg": (_positive, REQUIRED)},
+    "min_tension": {"min": (_any_number, REQUIRED)},
+    "max_slack": {"max": (_positive, REQUIRED)},
+    "min_tether_length": {"min": (_positive, REQUIRED)},
 }
 CRITERION_COMMON = ("kind", "name", *WINDOW_KEYS)
 
@@ -824,4 +827,10 @@ def airframe_params(config: sim_config.SimConfig) -> dict[str, float]:
     }
     if t.links and t.links * t.link_length > PARAM_SPECS["TET_REACH_MARGIN"].default + 0.5:
         out["TET_LENGTH"] = t.links * t.link_length
+    if config.winch.enabled:  # the reach is the drum's cable; the weight at the start is what is out
+        out["TET_LENGTH"] = config.winch.max_length
+        out["TET_MASS"] = config.winch.linear_density * config.winch.initial_length
+        # Climb and descend no faster than the drum can pay out and reel in.
+        for name in ("MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TKO_SPEED", "MPC_LAND_SPEED"):
+            out[name] = min(PARAM_SPECS[name].default, config.winch.max_speed)
     return out
