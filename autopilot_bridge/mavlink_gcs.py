@@ -1,4 +1,7 @@
-"""The ground-station side of MAVLink, PX4 personality: telemetry streams, commands, params, missions.
+"""The ground-station side of MAVLink: telemetry streams, commands, params, missions.
+
+The machinery both personalities share; what is PX4's or ArduCopter's own it asks of the face
+(`face.py`, `face_px4.py`, `face_ardupilot.py`), and where the face says nothing it answers as PX4.
 
 Two links, as PX4 SITL has: the GCS link (PX4's "normal" stream set, to UDP 14550) and the API
 link (PX4's "onboard" set, to 14540, where MAVSDK listens). Streams are scheduled on simulator
