@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
 
 import pytest
 import zenoh
@@ -71,6 +72,11 @@ def test_heading_estimate_is_right_and_held_far_from_the_default_home(tmp_path, 
         att = gcs.wait(lambda m: True, ("ATTITUDE",), 10.0, "ATTITUDE")
         assert abs(wrap(math.degrees(att.yaw) - START_YAW_DEG)) < 3.0, math.degrees(att.yaw)
 
+        # The truth subscriber must be live before the flight it is to see (Zenoh peers connect lazily).
+        deadline = time.monotonic() + 60.0
+        while not truth.samples and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert truth.samples, "no truth on Zenoh before take-off"
         gcs.set_param("MIS_TAKEOFF_ALT", 2.0)
         gcs.take_off()
         # Hover for 3 s of simulation time: the true heading stays where it was, and so does the estimate.
