@@ -34,28 +34,10 @@ sys.path.insert(0, str(REPO))
 from sitl.config import ZenohConfig  # noqa: E402 - after the repository is on the path
 from sitl.zenoh_link import open_session  # noqa: E402
 
+sys.path.insert(0, str(REPO / "tests" / "autopilot"))
+from stack_procs import free_port_block  # noqa: E402
+
 REAL_TIME = 0.98  # a vehicle keeps real time when its factor is at least this
-
-
-def free_base(count: int, kind: int) -> int:
-    """A base port with `count` consecutive free ports (instance i takes base + i)."""
-    for _ in range(200):
-        with socket.socket(socket.AF_INET, kind) as probe:
-            probe.bind(("127.0.0.1", 0))
-            base = probe.getsockname()[1]
-        held = []
-        try:
-            for i in range(count):
-                s = socket.socket(socket.AF_INET, kind)
-                held.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in held:
-                s.close()
-    raise RuntimeError("no consecutive free ports")
 
 
 class Clocks:
@@ -89,15 +71,15 @@ class Clocks:
 
 
 def measure(count: int, seconds: float, warmup: float) -> dict:
-    zenoh_port = free_base(1, socket.SOCK_STREAM)
+    zenoh_port = free_port_block(1, socket.SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     argv = [sys.executable, "-m", "scenarios.cli", "up", "--vehicles", str(count), "--speed", "1",
             "--no-dashboard", "--no-foxglove", "--zenoh", endpoint, "--status-interval", "5",
-            "--sim-port", str(free_base(count, socket.SOCK_STREAM)),
-            "--gcs-port", str(free_base(count, socket.SOCK_DGRAM)),
-            "--qgc-port", str(free_base(1, socket.SOCK_DGRAM)),
-            "--api-port", str(free_base(count, socket.SOCK_DGRAM)),
-            "--mavsdk-port", str(free_base(count, socket.SOCK_DGRAM))]
+            "--sim-port", str(free_port_block(count, socket.SOCK_STREAM)),
+            "--gcs-port", str(free_port_block(count, socket.SOCK_DGRAM)),
+            "--qgc-port", str(free_port_block(1, socket.SOCK_DGRAM)),
+            "--api-port", str(free_port_block(count, socket.SOCK_DGRAM)),
+            "--mavsdk-port", str(free_port_block(count, socket.SOCK_DGRAM))]
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     clocks = Clocks()
     session = open_session(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(endpoint,)))

@@ -24,6 +24,27 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
         return s.getsockname()[1]
 
 
+def free_port_block(count: int, kind: int = socket.SOCK_DGRAM) -> int:
+    """A base port with `count` consecutive free ports after it (instance i takes base + i)."""
+    for _ in range(200):
+        base = free_port(kind)
+        if base + count >= 65536:
+            continue
+        sockets = []
+        try:
+            for i in range(count):
+                s = socket.socket(socket.AF_INET, kind)
+                sockets.append(s)
+                s.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in sockets:
+                s.close()
+    raise RuntimeError(f"no block of {count} free ports")
+
+
 def wait_tcp(port: int, timeout: float = 60.0) -> None:
     """Until something accepts on TCP `port` (the autopilot starts listening a moment after launch)."""
     deadline = time.monotonic() + timeout

@@ -22,7 +22,7 @@ import threading
 import time
 
 import pytest
-from stack_procs import ROOT, free_port, mavutil
+from stack_procs import ROOT, free_port, free_port_block, mavutil
 
 from autopilot_bridge import geo
 from sitl.config import ZenohConfig
@@ -31,27 +31,6 @@ from sitl.zenoh_link import open_session
 pytestmark = pytest.mark.integration
 M = mavutil.mavlink
 DEFAULT_PORTS_LOCK = "/tmp/tethersim-default-ports.lock"
-
-
-def free_port_block(count: int, kind: int = socket.SOCK_DGRAM) -> int:
-    """A base port with `count` consecutive free ports after it (instance i takes base + i)."""
-    for _ in range(200):
-        base = free_port(kind)
-        if base + count >= 65536:
-            continue
-        sockets = []
-        try:
-            for i in range(count):
-                s = socket.socket(socket.AF_INET, kind)
-                sockets.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in sockets:
-                s.close()
-    raise RuntimeError(f"no block of {count} free ports")
 
 
 class FleetGcs:

@@ -15,8 +15,12 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "autopilot"))  # the fleet's port helper
+from stack_procs import free_port_block
 from telemetry_procs import ROOT, free_port, wait_for
 from test_dashboard import ARTIFACTS, CHROMIUM_FLAGS, find_chromium
 
@@ -25,25 +29,6 @@ from pymavlink import mavutil
 
 pytestmark = pytest.mark.integration
 M = mavutil.mavlink
-
-
-def consecutive_free(count: int, kind: int) -> int:
-    """A base port with `count` free ports from it on (instance i of the fleet takes base + i)."""
-    for _ in range(200):
-        base = free_port(kind)
-        held = []
-        try:
-            for i in range(count):
-                s = socket.socket(socket.AF_INET, kind)
-                held.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in held:
-                s.close()
-    raise RuntimeError("no consecutive free ports")
 
 
 def fly_to(conn, system: int, altitude: float, timeout: float = 120.0) -> None:
@@ -100,10 +85,10 @@ def test_choose_the_second_vehicle_and_see_its_data_redrawing_only_what_changed(
     http = free_port(socket.SOCK_STREAM)
     proc = subprocess.Popen(
         [sys.executable, "-m", "scenarios.cli", "up", "--vehicles", "2", "--speed", "0",
-         "--sim-port", str(consecutive_free(2, socket.SOCK_STREAM)),
-         "--gcs-port", str(consecutive_free(2, socket.SOCK_DGRAM)), "--qgc-port", str(qgc),
-         "--api-port", str(consecutive_free(2, socket.SOCK_DGRAM)),
-         "--mavsdk-port", str(consecutive_free(2, socket.SOCK_DGRAM)),
+         "--sim-port", str(free_port_block(2, socket.SOCK_STREAM)),
+         "--gcs-port", str(free_port_block(2, socket.SOCK_DGRAM)), "--qgc-port", str(qgc),
+         "--api-port", str(free_port_block(2, socket.SOCK_DGRAM)),
+         "--mavsdk-port", str(free_port_block(2, socket.SOCK_DGRAM)),
          "--zenoh", f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}", "--dashboard-port", str(http),
          "--no-foxglove"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
