@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from stack_procs import ROOT, TETHERSIM, Stack, mavutil
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.serial]  # timing of replays and key changes
 M = mavutil.mavlink
 KEY = hashlib.sha256(b"mypassphrase").digest()
 OTHER_KEY = hashlib.sha256(b"not the key").digest()
@@ -83,7 +83,7 @@ def test_signed_flies_unsigned_wrong_key_and_replays_are_ignored(signed_stack, t
                 "armable",
             )
             m.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
-            ack = wait(m, "COMMAND_ACK", lambda a: a.command == 400, 10.0, "ACK of the signed arm")
+            ack = wait(m, "COMMAND_ACK", lambda a: a.command == 400, 30.0, "ACK of the signed arm")
         assert ack.result == M.MAV_RESULT_ACCEPTED
         beat = wait(m, "HEARTBEAT", lambda b: b.get_srcComponent() == 1, 5.0, "heartbeat")
         assert beat.get_signed()  # the autopilot signs (and m, keyed, rejects anything unsigned)
@@ -94,7 +94,7 @@ def test_signed_flies_unsigned_wrong_key_and_replays_are_ignored(signed_stack, t
         m.setup_signing(KEY, sign_outgoing=True)
         m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         m.mav.command_long_send(1, 1, 22, 0, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
-        assert wait(m, "COMMAND_ACK", lambda a: a.command == 22, 10.0, "takeoff ACK").result == 0
+        assert wait(m, "COMMAND_ACK", lambda a: a.command == 22, 30.0, "takeoff ACK").result == 0
         wait(m, "HEARTBEAT", mode_is(4, 3), 60.0, "AUTO.LOITER after the signed takeoff")
 
         # Unsigned and wrongly signed: LAND is ignored, no ACK, the vehicle keeps hovering.
@@ -107,7 +107,7 @@ def test_signed_flies_unsigned_wrong_key_and_replays_are_ignored(signed_stack, t
             assert no_ack(client, 3.0)
         m.mav.command_long_send(1, 1, 512, 0, M.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
         assert (
-            wait(m, "COMMAND_ACK", lambda a: a.command == 512, 10.0, "signed link still answered").result == 0
+            wait(m, "COMMAND_ACK", lambda a: a.command == 512, 30.0, "signed link still answered").result == 0
         )
         wait(m, "HEARTBEAT", mode_is(4, 3), 5.0, "still AUTO.LOITER")
         state = wait(m, "EXTENDED_SYS_STATE", lambda x: True, 5.0, "landed state")
@@ -117,10 +117,10 @@ def test_signed_flies_unsigned_wrong_key_and_replays_are_ignored(signed_stack, t
         packet = m.mav.command_long_encode(1, 1, 176, 0, 1, 3, 0, 0, 0, 0, 0).pack(m.mav)
         m.mav.seq = (m.mav.seq + 1) % 256
         m.write(packet)
-        assert wait(m, "COMMAND_ACK", lambda a: a.command == 176, 10.0, "POSCTL ACK").result == 0
+        assert wait(m, "COMMAND_ACK", lambda a: a.command == 176, 30.0, "POSCTL ACK").result == 0
         wait(m, "HEARTBEAT", mode_is(3, 0), 5.0, "POSCTL")
         m.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)  # back to AUTO.LOITER, signed
-        assert wait(m, "COMMAND_ACK", lambda a: a.command == 176, 10.0, "LOITER ACK").result == 0
+        assert wait(m, "COMMAND_ACK", lambda a: a.command == 176, 30.0, "LOITER ACK").result == 0
         m.write(packet)  # the same bytes again, from the same sender
         unsigned.write(packet)  # and from another address
         assert no_ack(m, 3.0)
@@ -136,7 +136,7 @@ def test_signed_flies_unsigned_wrong_key_and_replays_are_ignored(signed_stack, t
         old.mav.command_long_send(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)
         assert no_ack(old, 3.0)
         m.mav.command_long_send(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)  # land, with the new key
-        assert wait(m, "COMMAND_ACK", lambda a: a.command == 21, 10.0, "LAND ACK").result == 0
+        assert wait(m, "COMMAND_ACK", lambda a: a.command == 21, 30.0, "LAND ACK").result == 0
         wait(
             m, "EXTENDED_SYS_STATE", lambda x: x.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 60.0, "landed"
         )

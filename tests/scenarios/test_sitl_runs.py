@@ -20,6 +20,9 @@ from scenarios import Scenario, run
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from flight_checks import check_flight_mcap
 
+# bit-identical runs and interrupted sweeps: run alone, not beside another worker (README, Tests)
+pytestmark = pytest.mark.serial
+
 ROOT = Path(__file__).resolve().parents[2]
 HOVER = ROOT / "scenarios" / "library" / "hover.toml"
 

@@ -16,6 +16,9 @@ import tomli_w
 from scenarios import Scenario, ScenarioError
 from scenarios.sweep import parse_settings, run_sweep
 
+# bit-identical runs and interrupted sweeps: run alone, not beside another worker (README, Tests)
+pytestmark = pytest.mark.serial
+
 ROOT = Path(__file__).resolve().parents[2]
 
 SHORT_HOVER = {
