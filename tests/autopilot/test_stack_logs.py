@@ -378,6 +378,10 @@ def test_with_signing_only_signed_log_requests_are_answered(tmp_path):
     try:
         gcs.connect()
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        # An armed heartbeat goes out on the sensor clock, so the flight stack has stepped armed (and
+        # opened its log) before the disarm; a disarm in the same loop turn leaves no armed period.
+        armed = M.MAV_MODE_FLAG_SAFETY_ARMED
+        gcs.wait(lambda m: m.base_mode & armed, ("HEARTBEAT",), 30.0, "armed heartbeat")
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_ACCEPTED
         deadline = time.monotonic() + 30.0
         while not any(closed_log(p) for p in log_files(stack)):
