@@ -3,6 +3,7 @@ and a small pymavlink ground station that keeps its heartbeat going while it wai
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import socket
@@ -269,8 +270,13 @@ class Gcs:
             kind = mavutil.mavlink.MAV_PARAM_TYPE_INT32
         else:
             wire, kind = float(value), mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+        echo = lambda m: m.param_id == name  # noqa: E731
+        for _ in range(2):  # as ground stations do: PARAM_SET again when no PARAM_VALUE comes back
+            self.mav.param_set_send(1, 1, name.encode(), wire, kind)
+            with contextlib.suppress(AssertionError):
+                return self.wait(echo, ("PARAM_VALUE",), 5.0, f"PARAM_VALUE {name}")
         self.mav.param_set_send(1, 1, name.encode(), wire, kind)
-        return self.wait(lambda m: m.param_id == name, ("PARAM_VALUE",), 10.0, f"PARAM_VALUE {name}")
+        return self.wait(echo, ("PARAM_VALUE",), 10.0, f"PARAM_VALUE {name}")
 
     def position(self, timeout: float = 5.0):
         return self.wait(lambda m: True, ("GLOBAL_POSITION_INT",), timeout, "position")

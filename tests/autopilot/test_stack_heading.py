@@ -75,7 +75,7 @@ def test_heading_estimate_is_right_and_held_far_from_the_default_home(tmp_path, 
         # The truth subscriber must be live before the flight it is to see (Zenoh peers connect lazily).
         deadline = time.monotonic() + 60.0
         while not truth.samples and time.monotonic() < deadline:
-            time.sleep(0.1)
+            gcs.recv(("HEARTBEAT",), timeout=0.1)  # keep reading: a full socket buffer drops what follows
         assert truth.samples, "no truth on Zenoh before take-off"
         gcs.set_param("MIS_TAKEOFF_ALT", 2.0)
         gcs.take_off()
