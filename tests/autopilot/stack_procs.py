@@ -1,15 +1,18 @@
 """Real processes for the integration tests: `tethersim sim` and `tethersim autopilot` on free ports,
-and a small pymavlink ground station that keeps its heartbeat going while it waits."""
+and a small pymavlink ground station that reads its socket and heartbeats on a thread of its own."""
 
 from __future__ import annotations
 
 import contextlib
 import math
 import os
+import queue
 import socket
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -178,6 +181,48 @@ PX4_MODES = {"hold": ((4, 3),), "land": ((4, 6),), "rtl": ((4, 5),), "mission": 
 ARDUCOPTER_MODES = {"hold": (4, 5, 16, 17), "land": (9,), "rtl": (6, 21), "mission": (3,)}
 
 
+class MavlinkReader:
+    """Drains a pymavlink connection on a thread, as a ground station's link thread does.
+
+    A test that sleeps, or reads slowly while a lockstep run streams at several times real time, would
+    otherwise let the socket buffer fill; the kernel then drops what arrives next, the COMMAND_ACK of
+    the command just sent included. `on_message` runs on the thread for every message (bookkeeping
+    such as STATUSTEXT); `tick` runs every turn (the heartbeat)."""
+
+    def __init__(self, conn, on_message: Callable[[object], None], tick: Callable[[], None]) -> None:
+        self.conn = conn
+        self.inbox: queue.Queue = queue.Queue()
+        self._on_message = on_message
+        self._tick = tick
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="gcs-reader", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._tick()
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            except (OSError, ValueError):  # the connection was closed under us
+                return
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            self._on_message(msg)
+            self.inbox.put(msg)
+
+    def next(self, timeout: float):
+        """The next message in arrival order, or None after `timeout` seconds."""
+        try:
+            return self.inbox.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.conn.close()
+
+
 class Gcs:
     """A pymavlink ground station listening where the autopilot's GCS link sends."""
 
@@ -191,6 +236,7 @@ class Gcs:
         self.heartbeats = True
         self.ardupilot = personality == "ardupilot"
         self.home_altitude = math.nan  # from the last HOME_POSITION seen
+        self.reader = MavlinkReader(self.conn, self._note, self._beat)
 
     @classmethod
     def of(cls, stack: Stack) -> Gcs:
@@ -201,7 +247,13 @@ class Gcs:
         return cls(stack.gcs_remote)
 
     def close(self) -> None:
-        self.conn.close()
+        self.reader.close()
+
+    def _note(self, msg) -> None:
+        if msg.get_type() == "STATUSTEXT":
+            self.texts.append(msg.text)
+        elif msg.get_type() == "HOME_POSITION":
+            self.home_altitude = msg.altitude * 1e-3
 
     def _beat(self) -> None:
         now = time.monotonic()
@@ -212,21 +264,14 @@ class Gcs:
             )
 
     def recv(self, types=None, timeout: float = 1.0):
-        """The next message (of the given types), heartbeating meanwhile; None on timeout."""
+        """The next message (of the given types) the reader has queued; None on timeout."""
         deadline = time.monotonic() + timeout
         while True:
-            self._beat()
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
-            msg = self.conn.recv_match(blocking=True, timeout=min(remaining, 0.2))
-            if msg is None:
-                continue
-            if msg.get_type() == "STATUSTEXT":
-                self.texts.append(msg.text)
-            elif msg.get_type() == "HOME_POSITION":
-                self.home_altitude = msg.altitude * 1e-3
-            if types is None or msg.get_type() in types:
+            msg = self.reader.next(min(remaining, 0.2))
+            if msg is not None and (types is None or msg.get_type() in types):
                 return msg
 
     def wait(self, predicate, types, timeout: float, what: str):

@@ -22,7 +22,7 @@ import threading
 import time
 
 import pytest
-from stack_procs import ROOT, free_port, free_port_block, mavutil
+from stack_procs import ROOT, MavlinkReader, free_port, free_port_block, mavutil
 
 from autopilot_bridge import geo
 from sitl.config import ZenohConfig
@@ -42,21 +42,24 @@ class FleetGcs:
         self.last_beat = 0.0
         self.latest: dict[tuple[int, str], object] = {}
         self.texts: list[tuple[int, str]] = []
+        self.reader = MavlinkReader(self.conn, self._note, self._beat)
 
     def close(self) -> None:
-        self.conn.close()
+        self.reader.close()
 
-    def recv(self, timeout: float):
+    def _beat(self) -> None:
         now = time.monotonic()
         if now - self.last_beat >= 0.5:
             self.last_beat = now
             self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        msg = self.conn.recv_match(blocking=True, timeout=timeout)
-        if msg is not None and msg.get_type() != "BAD_DATA":
-            self.latest[(msg.get_srcSystem(), msg.get_type())] = msg
-            if msg.get_type() == "STATUSTEXT":
-                self.texts.append((msg.get_srcSystem(), msg.text))
-        return msg
+
+    def _note(self, msg) -> None:
+        self.latest[(msg.get_srcSystem(), msg.get_type())] = msg
+        if msg.get_type() == "STATUSTEXT":
+            self.texts.append((msg.get_srcSystem(), msg.text))
+
+    def recv(self, timeout: float):
+        return self.reader.next(timeout)
 
     def wait(self, system: int, kind: str, predicate, timeout: float, what: str):
         deadline = time.monotonic() + timeout
