@@ -17,16 +17,14 @@ import json
 import math
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "autopilot"))
-from stack_procs import Gcs, Stack  # noqa: E402
+from stack_procs import Gcs, Stack, TruthSubscriber  # noqa: E402
 
 VARIANTS = {
     "PD only (no weight estimate)": {"MPC_USE_HTE": 0},
@@ -38,35 +36,6 @@ ALTITUDE = 5.0
 RTF_FLOOR = 5.0
 
 
-class Truth:
-    """Collects truth/state samples from Zenoh in a background callback."""
-
-    def __init__(self, endpoint: str) -> None:
-        config = {
-            "mode": "peer",
-            "connect": {"endpoints": [endpoint]},
-            "listen": {"endpoints": []},
-            "scouting": {"multicast": {"enabled": False}},
-        }
-        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
-        self.lock = threading.Lock()
-        self.samples: list[dict] = []
-        self.recording = False
-        self.latest: dict | None = None
-        self.sub = self.session.declare_subscriber("tethersim/*/truth/state", self._on_sample)
-
-    def _on_sample(self, sample) -> None:
-        data = json.loads(sample.payload.to_bytes())
-        with self.lock:
-            self.latest = data
-            if self.recording:
-                self.samples.append(data)
-
-    def close(self) -> None:
-        self.sub.undeclare()
-        self.session.close()
-
-
 def run_variant(name: str, params: dict, hold_s: float, settle_s: float, noise_free: bool, tmp: Path) -> dict:
     overrides = tuple(arg for key, value in params.items() for arg in ("--param", f"{key}={value}"))
     stack = Stack(tmp, sim_args=("--noise-free",) if noise_free else (), autopilot_args=overrides, zenoh=True)
@@ -74,7 +43,7 @@ def run_variant(name: str, params: dict, hold_s: float, settle_s: float, noise_f
     truth = None
     try:
         gcs.connect(timeout=120.0)
-        truth = Truth(stack.zenoh)
+        truth = TruthSubscriber(stack.zenoh, recording=False)
         deadline = time.monotonic() + 30
         while truth.latest is None and time.monotonic() < deadline:
             time.sleep(0.05)

@@ -223,6 +223,42 @@ class MavlinkReader:
         self.conn.close()
 
 
+class TruthSubscriber:
+    """The simulator's ground truth (Zenoh truth/state) as a test or a benchmark sees it: the latest
+    sample, and every sample while `recording` is set. Its own peer session, connected to `endpoint`
+    only (explicit endpoint, no scouting), so it sees nothing but the stack under test."""
+
+    def __init__(self, endpoint: str, key: str = "tethersim/*/truth/state", recording: bool = True) -> None:
+        import json
+
+        import zenoh
+
+        self._decode = json.loads
+        config = {
+            "mode": "peer",
+            "connect": {"endpoints": [endpoint]},
+            "listen": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}},
+        }
+        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+        self.lock = threading.Lock()
+        self.samples: list[dict] = []
+        self.recording = recording
+        self.latest: dict | None = None
+        self.sub = self.session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample) -> None:
+        data = self._decode(sample.payload.to_bytes())
+        with self.lock:
+            self.latest = data
+            if self.recording:
+                self.samples.append(data)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
 class Gcs:
     """A pymavlink ground station listening where the autopilot's GCS link sends."""
 

@@ -6,14 +6,11 @@ and Sydney (+13 deg), where a fixed 3 deg would be off by up to 14 deg. Real `te
 
 from __future__ import annotations
 
-import json
 import math
-import threading
 import time
 
 import pytest
-import zenoh
-from stack_procs import Gcs, Stack
+from stack_procs import Gcs, Stack, TruthSubscriber
 
 pytestmark = pytest.mark.integration
 
@@ -29,29 +26,6 @@ def wrap(deg: float) -> float:
     return (deg + 180.0) % 360.0 - 180.0
 
 
-class TruthYaw:
-    def __init__(self, endpoint: str) -> None:
-        config = {
-            "mode": "peer",
-            "connect": {"endpoints": [endpoint]},
-            "listen": {"endpoints": []},
-            "scouting": {"multicast": {"enabled": False}},
-        }
-        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
-        self.lock = threading.Lock()
-        self.samples: list[tuple[float, float, float]] = []  # (time, yaw deg, height)
-        self.sub = self.session.declare_subscriber("tethersim/drone1/truth/state", self._on)
-
-    def _on(self, sample: zenoh.Sample) -> None:
-        p = json.loads(sample.payload.to_bytes())
-        with self.lock:
-            self.samples.append((p["time"], p["euler_deg"][2], -p["position"][2]))
-
-    def close(self) -> None:
-        self.sub.undeclare()
-        self.session.close()
-
-
 @pytest.mark.parametrize("home", sorted(HOMES))
 def test_heading_estimate_is_right_and_held_far_from_the_default_home(tmp_path, home):
     lat, lon, alt = HOMES[home]
@@ -63,7 +37,7 @@ def test_heading_estimate_is_right_and_held_far_from_the_default_home(tmp_path, 
     sim_args = ("--config", str(config), "--utc-start", "2026-06-01T12:00:00Z")
     stack = Stack(tmp_path, sim_args=sim_args, zenoh=True)
     gcs = Gcs(stack.gcs_remote)
-    truth = TruthYaw(stack.zenoh)
+    truth = TruthSubscriber(stack.zenoh, "tethersim/drone1/truth/state")
     try:
         gcs.connect()
         # On the ground: the estimate agrees with the true heading once the GPS origin is known.
@@ -87,7 +61,7 @@ def test_heading_estimate_is_right_and_held_far_from_the_default_home(tmp_path, 
             if (msg.time_boot_ms - first.time_boot_ms) * 1e-3 >= 3.0:
                 break
         with truth.lock:
-            airborne = [(t, yaw) for t, yaw, h in truth.samples if h > 1.0]
+            airborne = [(p["time"], p["euler_deg"][2]) for p in truth.samples if -p["position"][2] > 1.0]
         assert len(airborne) > 10, "truth samples in the air"
         worst = max(abs(wrap(yaw - START_YAW_DEG)) for _, yaw in airborne)
         print(home, "worst true yaw error in the air", worst)
