@@ -30,7 +30,6 @@ from sitl import faults, ground_winch, world
 from sitl.config import SimConfig
 from sitl.truth import euler_from_rotation, quaternion_from_rotation
 from vehicle_model import (
-    Gust,
     SimulationDiverged,
     State,
     TetheredMulticopter,
@@ -123,21 +122,8 @@ class DirectWorld:
             self.rotors.set_health(command.motor - 1, command.factor)
         elif isinstance(command, (faults.TetherSnag, faults.TetherBreak)) and self.winch is not None:
             return "tether snag and break are not simulated with the winch (winch.enabled)"
-        elif isinstance(command, faults.WindChange):
-            self.wind = Wind(
-                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence,
-                origin=self.wind.origin,
-            )
-            self.model = world.with_wind(self.model, self.wind)
-            if self.winch is not None:
-                self.winch.with_wind(self.wind)
-        elif isinstance(command, faults.WindGust):
-            gust = Gust(
-                start=self.state.time, duration=command.duration_s, amplitude=np.array(command.amplitude)
-            )
-            self.wind = Wind(
-                mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence, origin=self.wind.origin
-            )
+        elif isinstance(command, (faults.WindChange, faults.WindGust)):
+            self.wind = world.wind_after(self.wind, command, self.state.time)
             self.model = world.with_wind(self.model, self.wind)
             if self.winch is not None:
                 self.winch.with_wind(self.wind)

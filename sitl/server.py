@@ -44,7 +44,7 @@ from sitl.hil_protocol import (
     UnsupportedCommand,
 )
 from sitl.pacing import LockstepGate, Pacer, real_time_factor
-from vehicle_model import Gust, SimulationDiverged, Wind
+from vehicle_model import SimulationDiverged, Wind
 from vehicle_model.state import State
 
 log = logging.getLogger("sitl.server")
@@ -853,25 +853,13 @@ class SimulationServer:
         if isinstance(command, faults.GpsRestore):
             self.gps.forced_outage_until = None
             return "GPS restored"
-        if isinstance(command, faults.WindChange):
-            self.wind = Wind(
-                mean=np.array(command.mean), gust=self.wind.gust, turbulence=self.wind.turbulence,
-                origin=self.wind.origin,
-            )
+        if isinstance(command, (faults.WindChange, faults.WindGust)):
+            self.wind = world.wind_after(self.wind, command, self.state.time)
             self.model = world.with_wind(self.model, self.wind)
             if self.winch is not None:
                 self.winch.with_wind(self.wind)
-            return f"wind mean now {list(command.mean)} m/s"
-        if isinstance(command, faults.WindGust):
-            gust = Gust(
-                start=self.state.time, duration=command.duration_s, amplitude=np.array(command.amplitude)
-            )
-            self.wind = Wind(
-                mean=self.wind.mean, gust=gust, turbulence=self.wind.turbulence, origin=self.wind.origin
-            )
-            self.model = world.with_wind(self.model, self.wind)
-            if self.winch is not None:
-                self.winch.with_wind(self.wind)
+            if isinstance(command, faults.WindChange):
+                return f"wind mean now {list(command.mean)} m/s"
             return f"gust {list(command.amplitude)} m/s over {command.duration_s:g} s"
         if isinstance(command, (faults.TetherSnag, faults.TetherBreak)) and self.winch is not None:
             raise ValueError("tether snag and break are not simulated with the winch (winch.enabled)")

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from sitl import faults
 from sitl.config import SimConfig, TetherConfig, WindConfig
 from sitl.sensors import derived_seed
 from vehicle_model import (
@@ -157,6 +158,16 @@ def with_wind(model: TetheredMulticopter, wind: Wind) -> TetheredMulticopter:
     """The same vehicle and tether in a new wind."""
     env = dataclasses.replace(model.environment, wind=wind)
     return TetheredMulticopter(model.vehicle, model.tether, env)
+
+
+def wind_after(wind: Wind, change: object, now: float) -> Wind:
+    """The wind once a WindChange (new mean) or a WindGust (a gust starting `now`) has applied."""
+    if isinstance(change, faults.WindChange):
+        return dataclasses.replace(wind, mean=np.array(change.mean, dtype=float))
+    if isinstance(change, faults.WindGust):
+        gust = Gust(start=now, duration=change.duration_s, amplitude=np.array(change.amplitude, dtype=float))
+        return dataclasses.replace(wind, gust=gust)
+    raise TypeError(f"not a wind change: {change!r}")
 
 
 def snag(
