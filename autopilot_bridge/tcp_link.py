@@ -15,13 +15,15 @@ from types import ModuleType
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot_bridge.socket_link import SocketLink, robust_parser
+
 log = logging.getLogger(__name__)
 
 MAX_BACKLOG = 256 * 1024  # bytes queued for one client before telemetry is dropped
 READ_SIZE = 65536
 
 
-class TcpLink:
+class TcpLink(SocketLink):
     """One connected client."""
 
     def __init__(self, sock: socket.socket, address: tuple[str, int], dialect: ModuleType = mavlink,
@@ -33,19 +35,11 @@ class TcpLink:
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.dialect = dialect
         self.mav = dialect.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        self._parser = dialect.MAVLink(None)
-        self._parser.robust_parsing = True
+        self._parser = robust_parser(dialect)
         self._out = bytearray()
         self.closed = False
         self.bad_packets = 0
         self.sent = 0
-
-    @property
-    def local_port(self) -> int:
-        return self.sock.getsockname()[1]
-
-    def fileno(self) -> int:
-        return self.sock.fileno()
 
     def receive(self) -> list[tuple[object, tuple[str, int]]]:
         """Decoded messages from what the client has sent; marks the link closed at end of stream."""
@@ -63,8 +57,7 @@ class TcpLink:
             messages = self._parser.parse_buffer(data) or []
         except Exception:  # a broken stream must not take the link down: start a fresh parser
             self.bad_packets += 1
-            self._parser = self.dialect.MAVLink(None)
-            self._parser.robust_parsing = True
+            self._parser = robust_parser(self.dialect)
             return []
         out = []
         for m in messages:
@@ -103,7 +96,7 @@ class TcpLink:
         self.sock.close()
 
 
-class TcpServer:
+class TcpServer(SocketLink):
     """The listening socket; `accept` hands out new client links."""
 
     def __init__(self, bind: tuple[str, int], dialect: ModuleType = mavlink, system_id: int = 1) -> None:
@@ -114,13 +107,6 @@ class TcpServer:
         self.sock.setblocking(False)
         self.dialect = dialect
         self.system_id = system_id
-
-    @property
-    def local_port(self) -> int:
-        return self.sock.getsockname()[1]
-
-    def fileno(self) -> int:
-        return self.sock.fileno()
 
     def accept(self) -> TcpLink | None:
         try:

@@ -15,6 +15,8 @@ from types import ModuleType
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot_bridge.socket_link import SocketLink, robust_parser
+
 log = logging.getLogger(__name__)
 
 PEER_TIMEOUT_S = 10.0
@@ -22,7 +24,7 @@ MAX_DATAGRAMS_PER_READ = 64
 SOCKET_BUFFER = 1 << 20
 
 
-class UdpLink:
+class UdpLink(SocketLink):
     def __init__(
         self,
         name: str,
@@ -47,13 +49,6 @@ class UdpLink:
         self.bad_packets = 0
         self.sent = 0
 
-    @property
-    def local_port(self) -> int:
-        return self.sock.getsockname()[1]
-
-    def fileno(self) -> int:
-        return self.sock.fileno()
-
     def receive(self) -> list[tuple[object, tuple[str, int]]]:
         """Decoded messages with their sender, from the datagrams waiting now."""
         out: list[tuple[object, tuple[str, int]]] = []
@@ -70,8 +65,7 @@ class UdpLink:
             if parser is None:
                 if len(self._parsers) > 64:
                     self._parsers.clear()
-                parser = self.dialect.MAVLink(None)
-                parser.robust_parsing = True
+                parser = robust_parser(self.dialect)
                 self._parsers[address] = parser
             try:
                 messages = parser.parse_buffer(data) or []
