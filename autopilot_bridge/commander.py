@@ -23,6 +23,7 @@ from autopilot_bridge.params import (
     ACTION_LAND,
     ACTION_NONE,
     ACTION_RTL,
+    ANCHOR_ON_TARGET,
     OBL_HOLD,
     OBL_LAND,
     OBL_POSCTL,
@@ -104,6 +105,10 @@ class Commander:
         self.events_out: list[tuple] = []  # navigator events for the MAVLink side (mission reached ...)
         self.first_home: np.ndarray | None = None  # NED: the default tether anchor; never moves
         self.prearm_prefix = "Preflight Fail"  # PX4's wording of a refused arming, shown by QGC
+        self.winch = navigator.winch
+        self.follow = navigator.follow
+        navigator.reach_ball = lambda: (self.anchor(), self.reach())
+        self._landed_before = LandedState.ON_GROUND
 
     def say(self, severity: int, text: str) -> None:
         self.texts.append((severity, text[:200]))  # sent in 50-character STATUSTEXT chunks
@@ -152,6 +157,11 @@ class Commander:
             return self.deny("Offboard denied: no setpoint stream", TEMPORARILY_REJECTED)
         if mode == NavState.AUTO_MISSION and not self.navigator.mission.items:
             return self.deny("Mission denied: no mission", TEMPORARILY_REJECTED)
+        if mode == NavState.AUTO_FOLLOW_TARGET:
+            if not self._position_ok():
+                return self.deny("Follow denied: no position estimate", TEMPORARILY_REJECTED)
+            if not self.follow.fresh(self.now):
+                return self.deny("Follow denied: no target", TEMPORARILY_REJECTED)
         if mode == NavState.AUTO_TAKEOFF:
             return self.takeoff(math.nan)
         if mode in (NavState.POSCTL, NavState.AUTO_LOITER) and not self._position_ok():
@@ -227,10 +237,20 @@ class Commander:
     def anchor(self) -> np.ndarray:
         """NED position of the tether anchor: the first home of the boot moved by TET_ANCHOR_N/E/ALT.
 
-        Re-arming elsewhere moves home, never the anchor."""
-        origin = self.first_home if self.first_home is not None else self.home.position
+        Re-arming elsewhere moves home, never the anchor. With TET_ANCHOR_MODE 1 the anchor rides the
+        follow target (a truck, a ship): the target's position moved by TET_ANCHOR_N/E/ALT, once one
+        has been heard."""
         p = self.params
-        return origin + np.array([p["TET_ANCHOR_N"], p["TET_ANCHOR_E"], -p["TET_ANCHOR_ALT"]])
+        offset = np.array([p["TET_ANCHOR_N"], p["TET_ANCHOR_E"], -p["TET_ANCHOR_ALT"]])
+        if p.get_int("TET_ANCHOR_MODE") == ANCHOR_ON_TARGET and self.follow.heard:
+            return self.follow.position_at(self.now) + offset
+        origin = self.first_home if self.first_home is not None else self.home.position
+        return origin + offset
+
+    def reach(self) -> float:
+        """How far from the anchor the vehicle may go: the cable out while the winch's brake holds, the
+        drum's (TET_LENGTH) otherwise, less TET_REACH_MARGIN."""
+        return self.params.tether_reach(self.winch.available_length(self.now))
 
     def reach_problem(self, target: np.ndarray) -> str | None:
         """None if a NED target is above the ground at home and inside the tether's reach from the
@@ -238,7 +258,7 @@ class Commander:
         if not np.all(np.isfinite(target)):
             return "target is not a number"
         altitude = self.home.position[2] - target[2]
-        reach = self.params.tether_reach()
+        reach = self.reach()
         if altitude < self.params["LNDMC_ALT_GND"]:
             return f"altitude {altitude:.1f} m too low"
         distance = float(np.linalg.norm(target - self.anchor()))
@@ -250,7 +270,7 @@ class Commander:
         """The highest altitude above home at a horizontal position still inside the tether's reach."""
         anchor = self.anchor()
         horizontal = float(np.hypot(*(np.asarray(north_east, dtype=float) - anchor[:2])))
-        reach = self.params.tether_reach()
+        reach = self.reach()
         if horizontal >= reach:
             return -math.inf
         return (self.home.position[2] - anchor[2]) + math.sqrt(reach**2 - horizontal**2)
@@ -386,6 +406,7 @@ class Commander:
         if not self.home.valid and est.position_valid and not self.armed:
             self._set_home(est)
         self._update_landed(dt, est, thrust_fraction_of_hover)
+        self._drive_winch(est)
         self._handle_navigator_events()
         self._auto_disarm(now)
         self._failsafes(now, est, health, tether, link)
@@ -433,6 +454,21 @@ class Commander:
         else:
             self.landed_candidate_since = math.nan
 
+    def _drive_winch(self, est: VehicleEstimate) -> None:
+        """Tell the winch monitor where the flight is: leaving the ground, descending to land, landed."""
+        before, self._landed_before = self._landed_before, self.landed_state
+        if self.armed and before == LandedState.ON_GROUND and self.landed_state == LandedState.TAKEOFF:
+            self.winch.on_takeoff(self.now)
+        elif before != LandedState.ON_GROUND and self.landed_state == LandedState.ON_GROUND:
+            self.winch.on_touchdown()
+        elif self.flying and self._descent_commanded():
+            # a vertical descent frees cable at its speed times the sine of the tether's elevation
+            chord = est.position - self.anchor()
+            length = float(np.linalg.norm(chord))
+            sine = max(-chord[2], 0.0) / length if length > 0.0 else 0.0
+            speed = self.navigator.vertical_limit(self.params["MPC_LAND_SPEED"])
+            self.winch.on_descent(self.now, speed * sine)
+
     def _descent_commanded(self) -> bool:
         nav = self.navigator
         return (
@@ -464,6 +500,13 @@ class Commander:
                 self._switch(NavState.AUTO_LOITER)
                 self.navigator.hold_target = self.navigator.takeoff_target.copy()
                 self.say(INFO, "Takeoff complete")
+                self.winch.on_climb_done()
+            elif event[0] == "climb_done":
+                self.winch.on_climb_done()
+            elif event[0] == "follow_lost":
+                self.say(WARNING, "Follow target lost, holding position")
+            elif event[0] == "follow_regained":
+                self.say(INFO, "Follow target regained")
             elif event[0] == "mode":
                 self._switch(event[1])
             elif event[0] == "mission_done":
@@ -530,9 +573,13 @@ class Commander:
             self._failsafe_action(p.get_int("COM_EST_FAIL_ACT"), "estimator unhealthy")
         elif event == "clear":
             self.say(INFO, "Estimator healthy again")
-        over = self.flying and tether.valid and tether.tension > p["TET_TENSION_MAX"]
+        # The winch's load cell while its WINCH_STATUS is fresh, the thrust-based estimate otherwise.
+        drum = self.winch.tension(now)
+        tension = drum if drum is not None else (tether.tension if tether.valid else math.nan)
+        over = self.flying and tension > p["TET_TENSION_MAX"]
         event = fs["tether"].evaluate(over, now, p["TET_TENSION_T"])
         if event == "trigger":
-            self._failsafe_action(p.get_int("TET_FAIL_ACT"), f"tether tension {tether.tension:.0f} N")
+            where = " at the winch" if drum is not None else ""
+            self._failsafe_action(p.get_int("TET_FAIL_ACT"), f"tether tension {tension:.0f} N{where}")
         elif event == "clear":
             self.say(INFO, "Tether tension normal")

@@ -59,7 +59,7 @@ MODE_NAMES = {
     27: "AUTO_RTL",
     28: "TURTLE",
 }
-AUTO, GUIDED, LOITER, RTL, LAND, POSHOLD, BRAKE, SMART_RTL = 3, 4, 5, 6, 9, 16, 17, 21
+AUTO, GUIDED, LOITER, RTL, LAND, POSHOLD, BRAKE, SMART_RTL, FOLLOW = 3, 4, 5, 6, 9, 16, 17, 21, 23
 # The modes that make sense without RC, and the navigation state each one flies.
 FLOWN = {
     AUTO: NavState.AUTO_MISSION,
@@ -70,6 +70,7 @@ FLOWN = {
     POSHOLD: NavState.POSCTL,
     BRAKE: NavState.AUTO_LOITER,
     SMART_RTL: NavState.AUTO_RTL,
+    FOLLOW: NavState.AUTO_FOLLOW_TARGET,
 }
 # The navigation states a mode may pass through and still be that mode (GUIDED takes off, follows
 # setpoints and, when they stop, holds).
@@ -82,6 +83,7 @@ STAYS = {
     POSHOLD: {NavState.POSCTL},
     BRAKE: {NavState.AUTO_LOITER},
     SMART_RTL: {NavState.AUTO_RTL},
+    FOLLOW: {NavState.AUTO_FOLLOW_TARGET},
 }
 # The mode reported when the flight stack changes state by itself (a failsafe, the end of a mission).
 REPORTED = {
@@ -92,10 +94,11 @@ REPORTED = {
     NavState.AUTO_LAND: LAND,
     NavState.AUTO_TAKEOFF: GUIDED,
     NavState.OFFBOARD: GUIDED,
+    NavState.AUTO_FOLLOW_TARGET: FOLLOW,
 }
 NEEDS_RC = (0, 1, 2)  # STABILIZE, ACRO, ALT_HOLD: a pilot's sticks fly them
 NOT_ARMABLE = (RTL, LAND, SMART_RTL, AUTO, BRAKE)  # Mode::allows_arming() false (AUTO: AUTO_OPTIONS 0)
-GUIDED_FLAG = (AUTO, RTL, LOITER, GUIDED, POSHOLD, BRAKE, SMART_RTL)  # GCS_MAVLINK_Copter::base_mode
+GUIDED_FLAG = (AUTO, RTL, LOITER, GUIDED, POSHOLD, BRAKE, SMART_RTL, FOLLOW)  # GCS_MAVLINK_Copter::base_mode
 FORCE_ARM_MAGIC = (2989, 21196)  # ArduPilot's arm and disarm magic (MAVProxy `arm throttle force`)
 CMD_DO_LAND_START = 189
 MISSION_ERROR, MISSION_ACCEPTED = 1, 0
@@ -294,6 +297,12 @@ class ArduPilotFace(Face):
         }
         self._params: ArduPilotParams | None = None
 
+    def attach(self, gcs) -> None:
+        """FOLLOW flies AP_Follow's offsets (FOLL_OFS_*) and follows FOLL_SYSID (0: the first heard)."""
+        super().attach(gcs)
+        gcs.stack.navigator.follow_style = "ardupilot"
+        gcs.stack.follow.sysid_param = "FOLL_SYSID"
+
     # ---- modes --------------------------------------------------------------------------
     def mode(self) -> int:
         """The ArduCopter mode now: the one selected, unless the flight stack has moved on by itself."""
@@ -321,6 +330,8 @@ class ArduPilotFace(Face):
         if number not in FLOWN:
             return self._refused(f"Mode change to {name} failed: not available")
         stack = self.gcs.stack
+        if number == FOLLOW and stack.params.get_int("FOLL_ENABLE") != 1:  # ModeFollow::init
+            return self._refused("Mode change to FOLLOW failed: set FOLL_ENABLE = 1")
         cmd = stack.commander
         current = self.mode()
         if number == current:

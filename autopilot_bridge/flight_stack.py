@@ -12,6 +12,7 @@ import numpy as np
 from autopilot_bridge import control
 from autopilot_bridge.commander import Commander, LinkStatus
 from autopilot_bridge.estimator import Estimator
+from autopilot_bridge.follow_target import FollowTracker
 from autopilot_bridge.mission import (
     CMD_LOITER_TIME,
     CMD_LOITER_UNLIM,
@@ -34,6 +35,7 @@ from autopilot_bridge.topics import (
     Setpoint,
     TruthSample,
 )
+from autopilot_bridge.winch_status import WinchMonitor
 
 
 class FlightStack:
@@ -42,7 +44,9 @@ class FlightStack:
         self.estimator = Estimator(self.params)
         self.tether = TetherObserver(self.params)
         self.mission = MissionStore(self._validate_mission)
-        self.navigator = Navigator(self.params, self.mission)
+        self.winch = WinchMonitor(self.params)  # the ground winch, from its WINCH_STATUS
+        self.follow = FollowTracker(self.params)  # the follow-me target, from FOLLOW_TARGET
+        self.navigator = Navigator(self.params, self.mission, self.winch, self.follow)
         self.commander = Commander(self.params, self.navigator)
         self.position_task = RateDivider(POSITION_RATE_HZ)
         self.output = ControlOutput()
@@ -71,6 +75,11 @@ class FlightStack:
 
     def on_truth(self, truth: TruthSample) -> None:
         self.estimator.update_truth(truth)
+
+    @property
+    def now_s(self) -> float:
+        """The flight software's clock (simulator time of the last sensor sample), in seconds."""
+        return max(self.last_time_usec, 0) * 1e-6
 
     def on_imu(self, imu: ImuSample) -> np.ndarray:
         """Run one attitude-loop step for this sensor sample; returns the motor commands (0..1)."""

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot_bridge import geo, mavlink_ftp, mavlink_signing, px4_identity
+from autopilot_bridge import geo, mavlink_ftp, mavlink_signing, px4_identity, winch_status
 from autopilot_bridge.commander import (
     ACCEPTED,
     DENIED,
@@ -99,6 +99,9 @@ ONBOARD_RATES = {
 }
 # Messages a client may ask for once with REQUEST_MESSAGE (beyond the streams).
 ON_REQUEST_ONLY = ("AUTOPILOT_VERSION",)
+# Commands other components carry out: sent to every component (0) they are theirs to answer, as PX4's
+# Commander ignores "commands that are handled by other parts of the system" (Commander::handle_command).
+OTHER_COMPONENTS_COMMANDS = (mavlink.MAV_CMD_DO_WINCH,)
 # The tether telemetry, NAMED_VALUE_FLOAT names (at most 10 characters).
 TETHER_VALUES = ("TET_TENS", "TET_ANG", "TET_AZ")
 
@@ -208,6 +211,7 @@ class MavlinkGcs:
         self.signing: mavlink_signing.SignatureCheck | None = None
         self._text_id = 0
         self._ignored_logged: dict[tuple[str, int], float] = {}
+        self.winch_peer: tuple[LinkState, tuple[str, int]] | None = None  # where WINCH_STATUS came from
         self._use_key(signing_key)
         for ls in self.links:
             ls.ftp.files = self._ftp_files()
@@ -247,6 +251,7 @@ class MavlinkGcs:
         self.last_sim_wall = wall
         self._update_link_status(wall)
         self._flush_texts_and_events()
+        self._send_winch_requests()
         for ls in self.links:
             if 0 <= ls.next_due_us <= now_us + 10_000_000 and now_us < ls.next_due_us:
                 continue
@@ -399,11 +404,15 @@ class MavlinkGcs:
             self._send_stream(link_state, name, to)
 
     def _on_command_long(self, ls, msg, address, sender) -> None:
+        if msg.command in OTHER_COMPONENTS_COMMANDS and msg.target_component != COMPONENT_ID:
+            return  # the component that carries it out answers (one ACK, not two)
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         result = self.command(ls, address, sender, int(msg.command), p, None)
         self._ack(ls, address, sender, msg.command, result)
 
     def _on_command_int(self, ls, msg, address, sender) -> None:
+        if msg.command in OTHER_COMPONENTS_COMMANDS and msg.target_component != COMPONENT_ID:
+            return
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z]
         result = self.command(ls, address, sender, int(msg.command), p, int(msg.frame))
         self._ack(ls, address, sender, msg.command, result)
@@ -476,6 +485,8 @@ class MavlinkGcs:
                 return CommandResult(DENIED, "no home position")
             self._after_ack.append((ls, "HOME_POSITION", address))
             return CommandResult(ACCEPTED)
+        if command == m.MAV_CMD_DO_WINCH:  # addressed to the autopilot itself
+            return cmd.deny("DO_WINCH: the winch is component 169, not the autopilot", UNSUPPORTED)
         return CommandResult(UNSUPPORTED, f"command {command} not supported")
 
     def _reposition(self, p: list[float], frame: int | None) -> CommandResult:
@@ -715,6 +726,48 @@ class MavlinkGcs:
         yaw = math.nan if mask & IGNORE_YAW else float(msg.yaw)
         yaw_rate = math.nan if mask & IGNORE_YAW_RATE else float(msg.yaw_rate)
         return self._accept_setpoint(position, velocity, yaw, yaw_rate)
+
+    # ---- the winch and the follow target (ground hardware on the GCS link) -------------------
+    def _on_winch_status(self, ls, msg, address, sender) -> None:
+        """This vehicle's winch (component 169): the flight software reads it (winch_status.py)."""
+        if sender != (self._mav().srcSystem, winch_status.WINCH_COMPONENT):
+            return
+        self.winch_peer = (ls, address)
+        self.stack.winch.on_status(self.stack.now_s, msg.line_length, msg.speed, msg.tension, msg.status)
+
+    def _send_winch_requests(self) -> None:
+        """The DO_WINCH commands the flight software asked for, to where the winch speaks from."""
+        winch = self.stack.winch
+        requests, winch.requests = winch.requests, []
+        if self.winch_peer is None:
+            return
+        ls, address = self.winch_peer
+        for r in requests:
+            log.info("DO_WINCH action %d rate %.2f: %s", r.action, r.rate, r.why)
+            ls.link.send(
+                self._mav().command_long_encode(
+                    self._mav().srcSystem, winch_status.WINCH_COMPONENT, mavlink.MAV_CMD_DO_WINCH, 0,
+                    1, r.action, r.length, r.rate, 0, 0, 0,
+                ),
+                address,
+            )
+
+    def _on_command_ack(self, ls, msg, address, sender) -> None:
+        if sender[1] == winch_status.WINCH_COMPONENT and msg.result != ACCEPTED:
+            self.stack.commander.say(4, f"Winch refused DO_WINCH (result {msg.result})")
+
+    def _on_follow_target(self, ls, msg, address, sender) -> None:
+        """FOLLOW_TARGET, in the local frame: lat/lon degE7, alt AMSL m, vel NED m/s when flagged (bit 1)."""
+        est = self.stack.estimator.estimate
+        if not est.origin_valid or (msg.lat == 0 and msg.lon == 0):
+            return
+        lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+        if not (geo.valid_coordinates(lat, lon) and math.isfinite(msg.alt)):
+            return
+        position = np.array(geo.to_local(lat, lon, msg.alt, est.origin_lat_deg, est.origin_lon_deg,
+                                         est.origin_alt_m))
+        velocity = np.array(msg.vel, dtype=float) if msg.est_capabilities & 2 else None
+        self.stack.follow.on_message(self.stack.now_s, sender[0], position, velocity)
 
     def _on_timesync(self, ls, msg, address, sender) -> None:
         if msg.tc1 == 0:

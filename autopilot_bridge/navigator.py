@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot_bridge import geo
+from autopilot_bridge import follow_target, geo
 from autopilot_bridge.mission import (
     ACTION_COMMANDS,
     CMD_CONDITION_YAW,
@@ -31,6 +31,7 @@ from autopilot_bridge.mission import (
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.rotation import to_euler, wrap_pi
 from autopilot_bridge.topics import NavState, Setpoint, VehicleEstimate
+from autopilot_bridge.winch_status import WinchMonitor
 
 POSITION_RATE_HZ = 50.0  # the navigator and the position controller run together at this rate
 
@@ -58,9 +59,23 @@ class Home:
 
 
 class Navigator:
-    def __init__(self, params: ParamTable, mission: MissionStore) -> None:
+    def __init__(
+        self,
+        params: ParamTable,
+        mission: MissionStore,
+        winch: WinchMonitor | None = None,
+        follow: follow_target.FollowTracker | None = None,
+    ) -> None:
         self.params = params
         self.mission = mission
+        self.winch = winch if winch is not None else WinchMonitor(params)
+        self.follow = follow if follow is not None else follow_target.FollowTracker(params)
+        self.follow_style = "px4"  # or "ardupilot": FOLL_OFS_* instead of FLW_TGT_* (the face decides)
+        self.follow_offset: np.ndarray | None = None  # ArduCopter: offsets taken at entry when all zero
+        self.follow_z = 0.0  # NED z of the follow altitude when entered (PX4 keeps it if higher)
+        self.follow_lost = False
+        # The tether's reach around its anchor, as the commander knows it: (anchor NED, reach m).
+        self.reach_ball = lambda: (np.zeros(3), math.inf)
         self.events: list[tuple] = []
         self.hold_target = np.zeros(3)
         self.hold_yaw = 0.0
@@ -76,6 +91,7 @@ class Navigator:
         self.offboard = OffboardSetpoint()
         self.hold_speed = math.nan  # m/s for a reposition, NaN: cruise
         self.jumps_done: dict[int, int] = {}  # DO_JUMP item -> jumps made in this run of the mission
+        self.now_s = 0.0
 
     # ---- mode entry ---------------------------------------------------------------------
     def enter(self, mode: NavState, est: VehicleEstimate, home: Home) -> None:
@@ -102,6 +118,16 @@ class Navigator:
             self.hold_target = here
         elif mode == NavState.AUTO_TAKEOFF:
             self.hold_yaw = yaw
+        elif mode == NavState.AUTO_FOLLOW_TARGET:
+            self.hold_target, self.hold_yaw = here, yaw
+            self.follow_z = here[2]
+            self.follow_lost = False
+            self.follow_offset = None
+            p = self.params
+            zero = all(p[n] == 0.0 for n in ("FOLL_OFS_X", "FOLL_OFS_Y", "FOLL_OFS_Z"))
+            if self.follow_style == "ardupilot" and zero and self.follow.heard:
+                # AP_Follow::init_offsets_if_required: no offsets set, keep where the vehicle is now
+                self.follow_offset = here - self.follow.position_at(self.now_s)
 
     def set_takeoff(self, target_ned: np.ndarray) -> None:
         self.takeoff_target = np.array(target_ned, dtype=float)
@@ -114,19 +140,24 @@ class Navigator:
         self.hold_speed = speed
 
     def max_altitude(self) -> float:
-        return self.params.tether_reach()
+        return self.reach_ball()[1]
+
+    def vertical_limit(self, speed: float) -> float:
+        """A climb or descent speed, no faster than the winch can pay out or reel in."""
+        return min(speed, self.winch.speed_limit())
 
     # ---- per-step -----------------------------------------------------------------------
     def update(
         self, mode: NavState, est: VehicleEstimate, home: Home, now_s: float, landed: bool
     ) -> Setpoint:
         p = self.params
+        self.now_s = now_s
         cruise = self.speed_override if math.isfinite(self.speed_override) else p["MPC_XY_CRUISE"]
         sp = Setpoint(
             yaw=self.hold_yaw,
             max_horizontal_speed=min(cruise, p["MPC_XY_VEL_MAX"]),
-            max_up_speed=p["MPC_Z_VEL_MAX_UP"],
-            max_down_speed=p["MPC_Z_VEL_MAX_DN"],
+            max_up_speed=self.vertical_limit(p["MPC_Z_VEL_MAX_UP"]),
+            max_down_speed=self.vertical_limit(p["MPC_Z_VEL_MAX_DN"]),
         )
         if mode in (NavState.AUTO_LOITER, NavState.POSCTL):
             sp.idle = landed
@@ -143,11 +174,13 @@ class Navigator:
             self._mission(sp, est, home, now_s, landed)
         elif mode == NavState.OFFBOARD:
             self._offboard(sp, est, home, landed)
+        elif mode == NavState.AUTO_FOLLOW_TARGET:
+            self._follow(sp, est, home, now_s, landed)
         return sp
 
     def _takeoff(self, sp: Setpoint, est: VehicleEstimate) -> None:
         sp.position = self.takeoff_target.copy()
-        sp.max_up_speed = self.params["MPC_TKO_SPEED"]
+        sp.max_up_speed = self.vertical_limit(self.params["MPC_TKO_SPEED"])
         if abs(est.position[2] - self.takeoff_target[2]) < self.params["NAV_MC_ALT_RAD"]:
             self.events.append(("takeoff_done",))
 
@@ -157,8 +190,9 @@ class Navigator:
         sp.position = np.array([math.nan, math.nan, math.nan])
         if self.land_xy is not None and est.position_valid:
             sp.position[:2] = self.land_xy
-        sp.velocity = np.array([0.0, 0.0, self.params["MPC_LAND_SPEED"]])
-        sp.max_down_speed = self.params["MPC_LAND_SPEED"]
+        speed = self.vertical_limit(self.params["MPC_LAND_SPEED"])
+        sp.velocity = np.array([0.0, 0.0, speed])
+        sp.max_down_speed = speed
         sp.level = not est.position_valid  # PX4's "descend": no horizontal control on a drifting estimate
 
     def _rtl(self, sp: Setpoint, est: VehicleEstimate, landed: bool) -> None:
@@ -249,9 +283,10 @@ class Navigator:
                 self.mission_phase = "takeoff"
         if self.mission_phase == "takeoff":
             sp.position = self.mission_target.copy()
-            sp.max_up_speed = p["MPC_TKO_SPEED"]
+            sp.max_up_speed = self.vertical_limit(p["MPC_TKO_SPEED"])
             if abs(est.position[2] - self.mission_target[2]) < p["NAV_MC_ALT_RAD"]:
                 self.mission_phase = "goto"
+                self.events.append(("climb_done",))
             return
         if self.mission_phase == "done":
             sp.idle = landed
@@ -285,7 +320,7 @@ class Navigator:
             return
         sp.position = target.copy()
         if item.command == CMD_TAKEOFF:
-            sp.max_up_speed = p["MPC_TKO_SPEED"]
+            sp.max_up_speed = self.vertical_limit(p["MPC_TKO_SPEED"])
         if self.mission_phase == "fly":
             radius = item.param2 if item.param2 > 0.0 and item.command != CMD_TAKEOFF else p["NAV_ACC_RAD"]
             reached_xy = math.dist(est.position[:2], target[:2]) < radius
@@ -321,6 +356,43 @@ class Navigator:
             math.isfinite(pos[2]) and home.position[2] - pos[2] > self.params["LNDMC_ALT_GND"]
         ) or (math.isfinite(o.velocity[2]) and o.velocity[2] < -0.1)
         sp.idle = landed and not wants_climb
+
+    def _follow(self, sp: Setpoint, est: VehicleEstimate, home: Home, now_s: float, landed: bool) -> None:
+        """Hold a place relative to the target, inside the tether's reach; hold still while it is lost."""
+        p = self.params
+        sp.idle = landed
+        sp.max_horizontal_speed = p["MPC_XY_VEL_MAX"]
+        tracker = self.follow
+        if not tracker.fresh(now_s):
+            if not self.follow_lost:
+                self.follow_lost = True
+                self.hold_target = est.position.copy()
+                self.events.append(("follow_lost",))
+            sp.position = self.hold_target.copy()
+            return
+        if self.follow_lost:
+            self.follow_lost = False
+            self.events.append(("follow_regained",))
+        target = tracker.position_at(now_s)
+        velocity = tracker.target.velocity.copy()
+        course = tracker.target.course
+        if self.follow_style == "ardupilot":
+            offset = (
+                self.follow_offset if self.follow_offset is not None
+                else follow_target.ardupilot_offset(p, course)
+            )
+            point = target + offset  # the target's altitude is tracked (FOLL_OFS_Z: down from it)
+        else:
+            point = target + follow_target.px4_offset(p, course)
+            if p.get_int("FLW_TGT_ALT_M") == 2:
+                point[2] = target[2] - p["FLW_TGT_HT"]
+            else:  # 2D: at least FLW_TGT_HT above home; the altitude it was entered at if higher
+                point[2] = min(self.follow_z, home.position[2] - p["FLW_TGT_HT"])
+                velocity[2] = 0.0
+        anchor, reach = self.reach_ball()
+        sp.position = follow_target.clamp_to_sphere(point, anchor, reach)
+        sp.velocity = velocity if np.array_equal(sp.position, point) else np.zeros(3)
+        self.hold_target = sp.position.copy()
 
     def note_offboard_entry(self, est: VehicleEstimate) -> None:
         """Axes the offboard stream leaves unset hold the position where offboard began."""

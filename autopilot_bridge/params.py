@@ -20,6 +20,8 @@ INT32 = "INT32"
 ACTION_NONE, ACTION_HOLD, ACTION_RTL, ACTION_LAND = 0, 1, 2, 3
 # COM_OBL_RC_ACT uses PX4's own numbering: 0 position mode, 3 return, 4 land, 5 hold.
 OBL_POSCTL, OBL_RTL, OBL_LAND, OBL_HOLD = 0, 3, 4, 5
+# TET_ANCHOR_MODE: where the tether's anchor is.
+ANCHOR_FIXED, ANCHOR_ON_TARGET = 0, 1
 
 
 @dataclass(frozen=True)
@@ -178,6 +180,34 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("TET_ANCHOR_N", 0.0, -1000.0, 1000.0, "m", "tether anchor: north of the first home of the boot"),
     _f("TET_ANCHOR_E", 0.0, -1000.0, 1000.0, "m", "tether anchor: east of the first home of the boot"),
     _f("TET_ANCHOR_ALT", 0.0, -100.0, 100.0, "m", "tether anchor: above the first home of the boot"),
+    _i(
+        "TET_ANCHOR_MODE",
+        ANCHOR_FIXED,
+        0,
+        1,
+        "0: the anchor is fixed (first home + TET_ANCHOR_*); 1: it rides the follow target "
+        "(its position + TET_ANCHOR_*)",
+        (ANCHOR_FIXED, ANCHOR_ON_TARGET),
+    ),
+    # The ground winch, as its WINCH_STATUS reports it (winch_status.py).
+    _f("TET_WINCH_TOUT", 2.0, 0.2, 60.0, "s", "WINCH_STATUS older than this is stale: back to the estimate"),
+    _f("TET_WINCH_SPD", 0.0, 0.0, 20.0, "m/s", "the winch's line-speed limit: climb and descend no faster "
+       "(0: no winch limit)"),
+    _i("TET_WINCH_AUTO", 1, 0, 1, "1: pay out / reel in a braked winch for take-off and landing (DO_WINCH)"),
+    # Follow target (PX4's FlightTaskAutoFollowTarget names; tethersim's defaults suit a short tether).
+    _f("FLW_TGT_HT", 5.0, 1.0, 500.0, "m", "follow height above home (FLW_TGT_ALT_M 0, 1) or the target (2)"),
+    _f("FLW_TGT_DST", 0.0, 0.0, 500.0, "m", "horizontal distance from the target"),
+    _f("FLW_TGT_FA", 180.0, -180.0, 180.0, "deg", "angle from the target's course, clockwise (180: behind)"),
+    _i("FLW_TGT_ALT_M", 0, 0, 2, "altitude: 0 above home, 1 above terrain (flat: home), 2 track the target",
+       (0, 1, 2)),
+    # ArduCopter's FOLLOW (AP_Follow names), read by the ArduCopter personality only.
+    _i("FOLL_ENABLE", 0, 0, 1, "ArduCopter FOLLOW: 1 enables the mode"),
+    _i("FOLL_SYSID", 0, 0, 255, "ArduCopter FOLLOW: the target's system id (0: the first one heard)"),
+    _f("FOLL_OFS_X", 0.0, -100.0, 100.0, "m", "ArduCopter FOLLOW: offset north (forward, FOLL_OFS_TYPE 1)"),
+    _f("FOLL_OFS_Y", 0.0, -100.0, 100.0, "m", "ArduCopter FOLLOW: offset east (or right)"),
+    _f("FOLL_OFS_Z", 0.0, -100.0, 100.0, "m", "ArduCopter FOLLOW: offset down (negative: above the target)"),
+    _i("FOLL_OFS_TYPE", 0, 0, 1, "ArduCopter FOLLOW offsets: 0 north-east-down, 1 along the target's course",
+       (0, 1)),
     # What QGroundControl's setup pages read (PX4 SITL's values); they change nothing in flight.
     _i("SYS_AUTOSTART", 4001, 1, 9_999_999, "airframe id: 4001 is PX4's generic quadcopter X"),
     _i("CAL_GYRO0_ID", 1310988, 1, 2**31 - 1, "device id of the calibrated gyro (PX4 SITL's simulated IMU)"),
@@ -271,6 +301,8 @@ class ParamTable:
             return float(_float_bits(wire))
         return float(wire)
 
-    def tether_reach(self) -> float:
-        """How far from the tether anchor (3D) the vehicle may go: tether length less the reserve."""
-        return self["TET_LENGTH"] - self["TET_REACH_MARGIN"]
+    def tether_reach(self, length: float | None = None) -> float:
+        """How far from the tether anchor (3D) the vehicle may go: the tether's length (TET_LENGTH, or
+        the `length` a winch allows) less the reserve; never negative."""
+        available = self["TET_LENGTH"] if length is None else min(length, self["TET_LENGTH"])
+        return max(available - self["TET_REACH_MARGIN"], 0.0)

@@ -87,6 +87,7 @@ class NavState(enum.Enum):
     AUTO_MISSION = (4, 4)
     AUTO_RTL = (4, 5)
     AUTO_LAND = (4, 6)
+    AUTO_FOLLOW_TARGET = (4, 8)
     OFFBOARD = (6, 0)
 
     @property
@@ -164,3 +165,25 @@ class TetherEstimate:
     def azimuth_deg(self) -> float:
         """Compass direction the tether pulls toward (0 = north, 90 = east)."""
         return math.degrees(math.atan2(self.force_ned[1], self.force_ned[0])) % 360.0
+
+
+@dataclass
+class WinchStatus:
+    """The last WINCH_STATUS of this vehicle's winch (component 169), in SI units; time in simulator s."""
+
+    received_s: float = -math.inf  # when it arrived, on the flight stack's clock
+    line_length: float = math.nan  # m of tether out
+    speed: float = math.nan  # m/s, positive paying out
+    tension: float = math.nan  # N at the drum (the message carries kg)
+    flags: int = 0  # MAV_WINCH_STATUS_FLAG bits
+
+
+@dataclass
+class FollowTarget:
+    """The last FOLLOW_TARGET accepted, in the local NED frame; time in simulator s."""
+
+    received_s: float = -math.inf
+    system_id: int = 0
+    position: np.ndarray = field(default_factory=lambda: np.full(3, math.nan))  # m NED from the origin
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s NED (zero when not given)
+    course: float = math.nan  # rad, direction of motion (kept while the target stands still)
