@@ -300,8 +300,10 @@ class ArduPilotFace(Face):
     def attach(self, gcs) -> None:
         """FOLLOW flies AP_Follow's offsets (FOLL_OFS_*) and follows FOLL_SYSID (0: the first heard)."""
         super().attach(gcs)
-        gcs.stack.navigator.follow_style = "ardupilot"
-        gcs.stack.follow.sysid_param = "FOLL_SYSID"
+        stack = getattr(gcs, "stack", None)  # None: a face tested on its own, without a flight stack
+        if stack is not None:
+            stack.navigator.follow_style = "ardupilot"
+            stack.follow.sysid_param = "FOLL_SYSID"
 
     # ---- modes --------------------------------------------------------------------------
     def mode(self) -> int:

@@ -38,6 +38,7 @@ MODE_NAMES = {
     (4, 4): "MISSION",
     (4, 5): "RTL",
     (4, 6): "LAND",
+    (4, 8): "FOLLOW_TARGET",
     (6, 0): "OFFBOARD",
 }
 RESULT_NAMES = {

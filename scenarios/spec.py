@@ -833,4 +833,5 @@ def airframe_params(config: sim_config.SimConfig) -> dict[str, float]:
         # Climb and descend no faster than the drum can pay out and reel in.
         for name in ("MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TKO_SPEED", "MPC_LAND_SPEED"):
             out[name] = min(PARAM_SPECS[name].default, config.winch.max_speed)
+        out["TET_WINCH_SPD"] = config.winch.max_speed  # the sitl autopilot's own limit, whatever MPC_* say
     return out

@@ -78,7 +78,8 @@ def test_the_winch_sets_the_reach_feeds_the_tension_failsafe_and_is_driven_for_t
         assert ack.result == 0, gcs.texts
         wait_pumping(gcs, winch, lambda m: m.get_type() == "STATUSTEXT" and "Takeoff complete" in m.text,
                      90.0, "take-off complete")
-        wait_pumping(gcs, winch, lambda m: any(a == 3 for a, _ in winch.commands), 20.0, "LOCK after the climb")
+        locked = lambda m: any(a == 3 for a, _ in winch.commands)  # noqa: E731
+        wait_pumping(gcs, winch, locked, 20.0, "LOCK after the climb")
         # released at the climb rate (MPC_TKO_SPEED 1.5 limited by TET_WINCH_SPD 1.0), locked after it
         assert winch.commands[0] == (2, pytest.approx(1.0)), winch.commands
         # the drum's load cell over TET_TENSION_MAX (15 N) for TET_TENSION_T: RTL

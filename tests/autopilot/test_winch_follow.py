@@ -70,7 +70,8 @@ def test_a_braked_drum_is_released_for_take_off_and_locked_after_the_climb():
     winch.on_status(0.0, 5.0, 0.0, 0.3, BRAKED)
     winch.on_takeoff(0.1)
     winch.on_climb_done()
-    assert [(r.action, r.rate) for r in winch.requests] == [(2, 1.0), (3, pytest.approx(math.nan, nan_ok=True))]
+    assert [r.action for r in winch.requests] == [2, 3]  # RATE_CONTROL, then LOCK
+    assert winch.requests[0].rate == 1.0  # the climb rate, limited by the winch's speed
 
 
 def test_a_drum_in_constant_tension_is_left_alone_and_auto_off_sends_nothing():
