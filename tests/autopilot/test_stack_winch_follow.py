@@ -170,11 +170,11 @@ def test_follow_target_mode_follows_a_moving_base_and_holds_when_it_is_lost(tmp_
             base.send(north, 0.0, v, 0.0, msg.time_boot_ms)
             n, e = local(msg, home)
             errors.append((t, math.hypot(n - north, e), msg.relative_alt * 1e-3))
-            if t > 15.0:
+            if t > 11.0:
                 break
-        settled = [err for t, err, _ in errors if t > 10.0]
+        settled = [err for t, err, _ in errors if t > 8.0]
         assert max(settled) < 1.0, errors[-5:]  # above the base, where it stopped
-        assert all(abs(alt - 3.0) < 1.0 for t, _, alt in errors if t > 10.0), errors[-5:]
+        assert all(abs(alt - 3.0) < 1.0 for t, _, alt in errors if t > 8.0), errors[-5:]
         # the base falls silent: the target is lost after 3 s, the vehicle holds, still in the mode
         gcs.wait(lambda m: "Follow target lost" in m.text, ("STATUSTEXT",), 30.0, "target lost")
         heartbeat = gcs.wait(lambda m: m.get_srcComponent() == 1, ("HEARTBEAT",), 5.0, "heartbeat")
