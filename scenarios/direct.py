@@ -540,7 +540,7 @@ def _sample(
     pilot: DirectPilot,
 ) -> Sample:
     q = state.link_directions
-    anchor = model.tether.anchor if model.links and model.tether.anchor is not None else np.full(3, math.nan)
+    anchor = model.anchor_at(state.time)[0] if model.links and model.tether.anchor is not None else np.full(3, math.nan)
     reading = world_.winch.reading(state) if world_.winch is not None else None
     return Sample(
         time=now,

@@ -168,6 +168,7 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
                "--seed", str(args.seed)]
         sim += ["--no-zenoh"] if args.no_zenoh else instance_zenoh(args, v)
         sim += ["--vehicle", v.name] + (["--config", args.config] if args.config else [])
+        sim += ["--autopilot-gcs", f"127.0.0.1:{v.gcs_local_port}"]  # the winch and base report there too
         sim += ["--preset", airframe] if airframe else []
         if v.index > 0:
             sim += ["--home-offset", "0", repr(v.east_m), "--instance", str(v.index),

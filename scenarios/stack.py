@@ -89,11 +89,13 @@ def server_config(
     if not gps.utc_start:
         gps = dataclasses.replace(gps, utc_start=SCENARIO_UTC_START)
     sensors = dataclasses.replace(config.sensors, gps=gps)
-    # The winch's MAVLink component talks to the runner's ground station (its WINCH_STATUS in flight.tlog).
-    winch = dataclasses.replace(config.winch, mavlink_host="127.0.0.1", mavlink_port=0,
-                                gcs_address=f"127.0.0.1:{ports.gcs}")
+    # The ground hardware (winch, moving base) talks to the runner's ground station (its WINCH_STATUS in
+    # flight.tlog) and to the autopilot's GCS link, as the flight controller hears it.
+    ground = dataclasses.replace(config.ground_link, host="127.0.0.1", port=0,
+                                 gcs_address=f"127.0.0.1:{ports.gcs}",
+                                 autopilot_address=f"127.0.0.1:{ports.autopilot_gcs}")
     return dataclasses.replace(config, link=link, zenoh=zenoh, rates=rates, log=logs, sensors=sensors,
-                               winch=winch)
+                               ground_link=ground)
 
 
 def params_toml(params: ParamTable) -> str:

@@ -32,6 +32,9 @@ TETHER_LAYOUTS = ("ground", "hanging")
 LOCKSTEP_MODES = ("auto", "on", "off")
 ZENOH_MODES = ("peer", "client")
 MAG_FIELD_MODELS = ("wmm", "fixed")
+BASE_KINDS = ("fixed", "truck", "ship")
+TRUCK_PATHS = ("line", "circle", "rectangle")
+FOLLOW_TARGET_MODES = ("auto", "on", "off")
 
 
 class ConfigError(ValueError):
@@ -181,12 +184,72 @@ class WinchConfig:
     min_length: float = _doc("m, the shortest the winch reels in to", default=0.5)
     viscous_drag: float = _doc("N m s/rad, bearings and free-spool drag", default=0.002)
     status_hz: float = _doc("Hz of simulation time, WINCH_STATUS to the ground station", default=5.0)
-    mavlink: bool = _doc("serve the winch's MAVLink component (id 169) on UDP", default=True)
-    mavlink_host: str = _doc("address the winch's UDP socket binds to (loopback by default)",
-                             default="127.0.0.1")
-    mavlink_port: int = _doc("UDP port of the winch's socket (0: any free port)", default=0)
-    gcs_address: str = _doc("host:port the winch sends WINCH_STATUS to (the GCS port)",
+    mavlink: bool = _doc("serve the winch's MAVLink component (id 169) on the ground link", default=True)
+
+
+@dataclass(frozen=True)
+class BaseConfig:
+    """The base the anchor (the winch) rides: fixed ground, a truck or a ship (vehicle_model.base_motion).
+
+    The base is placed so that the anchor is at tether.anchor at t = 0; it moves from there as a pure
+    function of time. `anchor_offset` is the winch's lever arm on the base (body FRD: forward, right,
+    down of the truck's road point or the ship's reference point). docs/sitl.md, "The moving base".
+    """
+
+    kind: str = _doc("'fixed' (the ground), 'truck' or 'ship'", default="fixed")
+    heading_deg: float = _doc("deg from north: the road's start direction, or the ship's course", default=0.0)
+    speed: float = _doc("m/s, the truck's cruise speed, or the ship's forward speed", default=5.0)
+    anchor_offset: tuple[float, float, float] = _doc(
+        "m, the winch on the base, body FRD (forward, right, down) of its reference point",
+        default=(-2.0, 0.0, -1.5),
+    )
+    max_acceleration: float = _doc("m/s^2, truck: speed-up limit", default=1.0)
+    max_jerk: float = _doc("m/s^3, truck: jerk limit of its S-curve start", default=1.0)
+    path: str = _doc("truck: 'line', 'circle' or 'rectangle' (straights joined by quarter circles)",
+                     default="line")
+    radius: float = _doc("m, truck: the circle's or the corners' radius (< 0 turns left)", default=50.0)
+    length: float = _doc("m, truck: the rectangle's first and third straights", default=100.0)
+    width: float = _doc("m, truck: the rectangle's second and fourth straights", default=40.0)
+    start_time: float = _doc("s of simulation time the truck sets off (at rest before)", default=0.0)
+    significant_height: float = _doc("m, ship: the sea's significant wave height Hs", default=2.0)
+    peak_period: float = _doc("s, ship: the spectrum's peak period Tp", default=8.8)
+    gamma: float = _doc("ship: JONSWAP peak enhancement (1 = Pierson-Moskowitz)", default=1.0)
+    wave_direction_deg: float = _doc("deg from north, ship: where the waves go", default=210.0)
+    sea_seed: int = _doc("ship: seed of the wave phases and frequencies", default=0)
+    ship_length: float = _doc("m, ship: waterline length", default=40.0)
+    beam: float = _doc("m, ship: beam", default=8.0)
+    follow_target: str = _doc(
+        "FOLLOW_TARGET on the ground link: 'auto' (when the base moves), 'on' or 'off'", default="auto"
+    )
+    follow_target_hz: float = _doc("Hz of simulation time, FOLLOW_TARGET", default=4.0)
+    system_id: int = _doc(
+        "MAVLink system id the base reports itself from (0: 100 + link.system_id, wrapping past 255; "
+        "never the vehicle's)",
+        default=0,
+    )
+
+    @property
+    def moving(self) -> bool:
+        return self.kind != "fixed"
+
+
+@dataclass(frozen=True)
+class GroundLinkConfig:
+    """The ground hardware's MAVLink link: one UDP socket for the winch (component 169) and the base.
+
+    It sends to the ground station's port and, when `autopilot_address` is set, to the autopilot's GCS
+    link too (which then reads WINCH_STATUS and FOLLOW_TARGET as a flight controller does).
+    """
+
+    host: str = _doc("address the ground link's UDP socket binds to (loopback by default)",
+                     default="127.0.0.1")
+    port: int = _doc("UDP port of the ground link's socket (0: any free port)", default=0)
+    gcs_address: str = _doc("host:port the ground hardware reports to (the GCS port)",
                             default="127.0.0.1:14550")
+    autopilot_address: str = _doc(
+        "host:port of the autopilot's GCS link (its --gcs-port) to report to as well; '' = none",
+        default="",
+    )
 
 
 @dataclass(frozen=True)
@@ -393,6 +456,8 @@ class SimConfig:
     rotors: RotorConfig = field(default_factory=RotorConfig)
     tether: TetherConfig = field(default_factory=TetherConfig)
     winch: WinchConfig = field(default_factory=WinchConfig)
+    base: BaseConfig = field(default_factory=BaseConfig)
+    ground_link: GroundLinkConfig = field(default_factory=GroundLinkConfig)
     environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
     wind: WindConfig = field(default_factory=WindConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
@@ -677,6 +742,8 @@ def validate(config: SimConfig, source: str = "config") -> None:
         )
 
     _validate_winch(config, need)
+    _validate_base(config, need)
+    _validate_ground_link(config.ground_link, need)
 
     e = config.environment
     non_negative(
@@ -787,13 +854,54 @@ def _validate_winch(config: SimConfig, need: Any) -> None:
     need(config.tether.anchored, "winch.enabled", "the winch needs an anchored tether (tether.anchored)")
     need(config.tether.links > 0, "winch.enabled", "the winch needs a tether (tether.links >= 1)")
     need(w.status_hz > 0, "winch.status_hz", f"expected a number > 0, got {w.status_hz!r}")
-    need(0 <= w.mavlink_port <= 65535, "winch.mavlink_port", f"expected 0..65535, got {w.mavlink_port!r}")
-    host, _, port = w.gcs_address.rpartition(":")
-    need(bool(host) and port.isdigit() and 0 < int(port) <= 65535, "winch.gcs_address",
-         f"expected 'host:port', got {w.gcs_address!r}")
     problem = ground_winch.config_problem(config)
     if problem is not None:
         need(False, f"winch.{problem[0]}", problem[1])
+
+
+def _address_ok(address: str) -> bool:
+    host, _, port = address.rpartition(":")
+    return bool(host) and port.isdigit() and 0 < int(port) <= 65535
+
+
+def _validate_ground_link(g: GroundLinkConfig, need: Any) -> None:
+    need(0 <= g.port <= 65535, "ground_link.port", f"expected 0..65535, got {g.port!r}")
+    need(_address_ok(g.gcs_address), "ground_link.gcs_address", f"expected 'host:port', got {g.gcs_address!r}")
+    need(not g.autopilot_address or _address_ok(g.autopilot_address), "ground_link.autopilot_address",
+         f"expected 'host:port' or '' (none), got {g.autopilot_address!r}")
+
+
+def _validate_base(config: SimConfig, need: Any) -> None:
+    """The base's values through base_motion's own checks, named by key."""
+    b = config.base
+    need(b.kind in BASE_KINDS, "base.kind", f"expected one of {list(BASE_KINDS)}, got {b.kind!r}")
+    need(b.follow_target in FOLLOW_TARGET_MODES, "base.follow_target",
+         f"expected one of {list(FOLLOW_TARGET_MODES)}, got {b.follow_target!r}")
+    need(b.follow_target_hz > 0, "base.follow_target_hz", f"expected a number > 0, got {b.follow_target_hz!r}")
+    need(0 <= b.system_id <= 255, "base.system_id", f"expected 0..255, got {b.system_id!r}")
+    system_id = base_system_id(config)
+    need(system_id != config.link.system_id and 1 <= system_id <= 255, "base.system_id",
+         f"the base needs a system id of its own in 1..255, not the vehicle's ({config.link.system_id}); "
+         f"got {system_id}")
+    if not b.moving:
+        return
+    need(config.tether.anchored, "base.kind", "a moving base carries the tether's anchor: tether.anchored")
+    need(b.path in TRUCK_PATHS, "base.path", f"expected one of {list(TRUCK_PATHS)}, got {b.path!r}")
+    from sitl import world  # the motion's checks live with the motion
+
+    try:
+        world.base_motion(config)
+    except ValueError as exc:
+        text = str(exc)
+        name = text.split()[0].rpartition(".")[2]
+        key = {"heading": "heading_deg", "start": "anchor_offset", "direction": "wave_direction_deg",
+               "length": "ship_length" if b.kind == "ship" else "length", "seed": "sea_seed"}.get(name, name)
+        need(False, f"base.{key}", text)
+
+
+def base_system_id(config: SimConfig) -> int:
+    """The MAVLink system id the base reports itself from (FOLLOW_TARGET, its HEARTBEAT)."""
+    return config.base.system_id or (config.link.system_id + 99) % 255 + 1
 
 
 # ------------------------------------------------------------------------------------------ printing

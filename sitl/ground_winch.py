@@ -149,10 +149,14 @@ class GroundWinch:
         if start.yaw_deg != 0.0:
             s.attitude = rotation_from_euler(0.0, 0.0, math.radians(start.yaw_deg))
         held, self.command = self.command, dataclasses.replace(self.command, mode="lock")
+        moving, tether = self.tether, self.tether.tether
+        if tether.moving_base:  # settle with the base held at its t = 0 place (the clock restarts after)
+            self.tether = ReelingTether(moving.vehicle, dataclasses.replace(tether, base=None),
+                                        moving.environment, moving.reel)
         moment = np.zeros(3)
         for _ in range(round(SETTLE_S / dt)):
             s = self.step(s, dt, 0.0, moment)
-        self.command = held
+        self.command, self.tether, self._cut = held, moving, None
         return State(s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates, 0.0,
                      reel=(s.reel_length, s.reel_rate))
 

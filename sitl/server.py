@@ -84,7 +84,7 @@ class SimulationServer:
         self.model = world.build_model(config)
         # The ground winch (off by default): it owns the tether's variable length and steps the world.
         self.winch = ground_winch.GroundWinch(config, self.model) if config.winch.enabled else None
-        self.winch_link = None
+        self.ground_link = None  # the winch's and the base's MAVLink (open())
         if self.winch is None:
             self.state: State = world.initial_state(self.model, config)
         else:
@@ -228,14 +228,43 @@ class SimulationServer:
                 where,
                 zenoh_link.truth_key(name, "state"),
             )
-        if self.winch is not None and self.config.winch.mavlink:
-            from sitl.winch_link import WinchLink
-
-            self.winch_link = WinchLink(self.config.winch, self.config.link.system_id, self._on_winch_command)
-            log.info("winch (MAVLink component 169) on udp %s:%d, WINCH_STATUS to %s",
-                     *self.winch_link.address, self.config.winch.gcs_address)
+        self._open_ground_link()
         self._warm_up()
         self._open_link()
+
+    def _open_ground_link(self) -> None:
+        """The ground hardware's MAVLink socket, when there is hardware to speak for (sitl.ground_link)."""
+        components, names = [], []
+        config = self.config
+        if self.winch is not None and config.winch.mavlink:
+            from sitl.winch_link import WinchComponent
+
+            winch = self.winch
+            components.append(WinchComponent(config.winch, config.link.system_id, self._on_winch_command,
+                                             lambda: winch.reading(self.state)))
+            names.append(f"winch ({config.link.system_id}, 169)")
+        base = config.base
+        if self.model.tether.moving_base and base.follow_target != "off" or base.follow_target == "on":
+            from sitl.base_link import BaseComponent
+            from vehicle_model.base_motion import UniformBase
+
+            motion = self.model.tether.base if self.model.tether.moving_base else UniformBase(
+                start=np.array(config.tether.anchor, dtype=float))
+            system_id = config_module.base_system_id(config)
+            components.append(BaseComponent(base, system_id, motion, self._geodetic_of))
+            names.append(f"base ({system_id}, 191) FOLLOW_TARGET at {base.follow_target_hz:g} Hz")
+        if not components:
+            return
+        from sitl.ground_link import GroundLink
+
+        g = config.ground_link
+        self.ground_link = GroundLink(g, components)
+        log.info("ground link on udp %s:%d: %s; to %s%s", *self.ground_link.address, ", ".join(names),
+                 g.gcs_address, f" and the autopilot at {g.autopilot_address}" if g.autopilot_address else "")
+
+    def _geodetic_of(self, north: float, east: float, down: float) -> tuple[float, float, float]:
+        g = self.local.to_geodetic(north, east, down)
+        return g.latitude_deg, g.longitude_deg, g.altitude_m
 
     def _open_link(self) -> None:
         link_cfg = self.config.link
@@ -283,8 +312,8 @@ class SimulationServer:
             self.zenoh_session = None
         if self.link is not None:
             self.link.close()
-        if self.winch_link is not None:
-            self.winch_link.close()
+        if self.ground_link is not None:
+            self.ground_link.close()
 
     def stop(self) -> None:
         self._stop.set()
@@ -341,8 +370,8 @@ class SimulationServer:
     def _idle(self) -> None:
         """The world stands still: serve connections, commands and a slow status."""
         self._handle(self.link.poll(_IDLE_POLL_S))
-        if self.winch_link is not None:
-            self.winch_link.serve(self.time_us, self.winch.reading(self.state), idle=True)
+        if self.ground_link is not None:
+            self.ground_link.serve(self.time_us, idle=True)
         now = time.perf_counter()
         if now - self._last_idle_publish >= _IDLE_STATUS_PERIOD_S:
             self._last_idle_publish = now
@@ -663,8 +692,8 @@ class SimulationServer:
                 self._last_truth_wall = now
                 self._publish_truth(snap)
 
-        if self.winch_link is not None:
-            self.winch_link.serve(t_us, self.winch.reading(self.state))
+        if self.ground_link is not None:
+            self.ground_link.serve(t_us)
 
     # ================================================================== truth
     def _truth_model(self, state: State) -> object:
@@ -922,7 +951,7 @@ class SimulationServer:
                 "tether_snagged": self.tether_status.snagged,
                 "anchor": None
                 if self.model.tether.anchor is None or not self.model.links
-                else self.model.tether.anchor.tolist(),
+                else self.model.anchor_at(self.state.time)[0].tolist(),
                 "motor_health": self.rotors.health.tolist(),
                 "motor_count": self.motor_count,
                 "utc_start": self.utc_start.isoformat(),

@@ -99,6 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--zenoh-config", help="Zenoh JSON5 configuration file (replaces the other Zenoh options)"
     )
+    parser.add_argument(
+        "--autopilot-gcs",
+        metavar="HOST:PORT",
+        help="the autopilot's GCS-link UDP port: the ground hardware (winch, moving base) reports there "
+        "too (ground_link.autopilot_address; tethersim up sets it)",
+    )
     parser.add_argument("--no-zenoh", action="store_true", help="no Zenoh session (no truth, no commands)")
     parser.add_argument("--run-dir", help="directory for run files (default runs/sim)")
     parser.add_argument(
@@ -150,10 +156,14 @@ def apply_arguments(config: SimConfig, args: argparse.Namespace) -> SimConfig:
         sensors = dataclasses.replace(sensors, noise_free=True)
     if args.utc_start is not None:
         sensors = dataclasses.replace(sensors, gps=dataclasses.replace(sensors.gps, utc_start=args.utc_start))
+    ground = config.ground_link
+    if getattr(args, "autopilot_gcs", None):
+        ground = dataclasses.replace(ground, autopilot_address=args.autopilot_gcs)
     rates = config.rates
     if args.realtime_priority is not None:
         rates = dataclasses.replace(rates, realtime_priority=args.realtime_priority)
-    changes = {"link": link, "zenoh": zenoh, "log": log_cfg, "sensors": sensors, "rates": rates}
+    changes = {"link": link, "zenoh": zenoh, "log": log_cfg, "sensors": sensors, "rates": rates,
+               "ground_link": ground}
     if args.seed is not None:
         changes["seed"] = args.seed
     if args.vehicle is not None:

@@ -90,6 +90,22 @@ def _vec(a: np.ndarray) -> list[float]:
     return [float(x) for x in a]
 
 
+BASE_KINDS = {"Truck": "truck", "Ship": "ship", "UniformBase": "uniform"}
+
+
+def base_payload(model: TetheredMulticopter, time: float) -> dict | None:
+    """The moving base the anchor rides, at `time`: None on fixed ground (sitl [base] kind 'fixed')."""
+    if not model.tether.moving_base or model.tether.anchor is None:
+        return None
+    sample = model.tether.base.sample(time)
+    return {
+        "kind": BASE_KINDS.get(type(model.tether.base).__name__, "moving"),
+        "anchor_position": _vec(sample.position),
+        "anchor_velocity": _vec(sample.velocity),
+        "attitude_deg": [math.degrees(float(a)) for a in sample.attitude],
+    }
+
+
 def state_payload(
     vehicle: str,
     model: TetheredMulticopter,
@@ -110,7 +126,7 @@ def state_payload(
         tension_vehicle = np.zeros(3)
         on_last_node = np.zeros(3)
         link_angles = []
-    anchor = model.tether.anchor
+    anchor = model.anchor_at(s.time)[0] if model.tether.anchor is not None else None
     return {
         "schema": SCHEMA,
         "vehicle": vehicle,
@@ -148,6 +164,7 @@ def state_payload(
             "tension_at_anchor": _vec(-on_last_node),
             "winch": snap.winch,
         },
+        "base": base_payload(model, s.time),
         "pacing": run.pacing,
         "link": run.link,
         "faults": run.faults,

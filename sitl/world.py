@@ -14,6 +14,7 @@ import numpy as np
 
 from sitl.config import SimConfig, TetherConfig, WindConfig
 from sitl.sensors import derived_seed
+from vehicle_model.base_motion import BaseMotion, SeaState, Ship, Truck
 from vehicle_model import (
     Environment,
     Gust,
@@ -43,7 +44,32 @@ def vehicle_params(config: SimConfig) -> VehicleParams:
     )
 
 
-def tether_params(tether: TetherConfig) -> TetherParams:
+def base_motion(config: SimConfig) -> BaseMotion | None:
+    """The configured moving base, placed so that its anchor is at tether.anchor at t = 0; None if fixed.
+
+    Raises ValueError (base_motion's own message) on a bad value.
+    """
+    b = config.base
+    if not b.moving:
+        return None
+    heading = math.radians(b.heading_deg)
+    if b.kind == "truck":
+        def build(start: np.ndarray) -> BaseMotion:
+            return Truck(speed=b.speed, max_acceleration=b.max_acceleration, max_jerk=b.max_jerk, path=b.path,
+                         heading=heading, radius=b.radius, length=b.length, width=b.width, start=start,
+                         start_time=b.start_time, anchor_offset=np.array(b.anchor_offset, dtype=float))
+    else:
+        sea = SeaState(significant_height=b.significant_height, peak_period=b.peak_period, gamma=b.gamma,
+                       direction=math.radians(b.wave_direction_deg), seed=b.sea_seed)
+
+        def build(start: np.ndarray) -> BaseMotion:
+            return Ship(sea=sea, length=b.ship_length, beam=b.beam, speed=b.speed, heading=heading,
+                        start=start, anchor_offset=np.array(b.anchor_offset, dtype=float))
+    at_origin = build(np.zeros(3)).sample(0.0).position  # both motions are linear in their start point
+    return build(np.array(config.tether.anchor, dtype=float) - at_origin)
+
+
+def tether_params(tether: TetherConfig, base: BaseMotion | None = None) -> TetherParams:
     return TetherParams(
         links=tether.links,
         node_mass=tether.node_mass,
@@ -56,11 +82,12 @@ def tether_params(tether: TetherConfig) -> TetherParams:
         paper_epsilon=tether.paper_epsilon,
         diameter=tether.diameter,
         drag_coefficient=tether.drag_coefficient,
-        anchor=np.array(tether.anchor, dtype=float) if tether.anchored else None,
+        anchor=None if base is not None else np.array(tether.anchor, dtype=float) if tether.anchored else None,
         anchor_stiffness=tether.anchor_stiffness,
         anchor_damping=tether.anchor_damping,
         anchor_length=tether.anchor_length,
         ground_friction=tether.ground_friction,
+        base=base,
     )
 
 
@@ -102,7 +129,7 @@ def build_model(config: SimConfig) -> TetheredMulticopter:
     """The tethered multicopter of the configuration (raises ValueError from vehicle_model on bad values)."""
     return TetheredMulticopter(
         vehicle_params(config),
-        tether_params(config.tether),
+        tether_params(config.tether, base_motion(config) if config.tether.anchored else None),
         environment(config, wind_model(config.wind, config.seed)),
     )
 
@@ -147,9 +174,18 @@ def settle(model: TetheredMulticopter, state: State, dt: float, seconds: float =
     """
     s = state
     moment = np.zeros(3)
+    resting = at_rest(model)
     for _ in range(round(seconds / dt)):
-        s = model.step(s, dt, 0.0, moment)
+        s = resting.step(s, dt, 0.0, moment)
     return State(s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates, 0.0)
+
+
+def at_rest(model: TetheredMulticopter) -> TetheredMulticopter:
+    """The model with its base held where it is at t = 0: what the landed start settles on, since the
+    settling's two seconds are taken back (the clock restarts) and the base starts moving only then."""
+    if not model.tether.moving_base:
+        return model
+    return TetheredMulticopter(model.vehicle, dataclasses.replace(model.tether, base=None), model.environment)
 
 
 # ------------------------------------------------------------------------------------------ fault changes
@@ -182,6 +218,7 @@ def snag(
         link_length=tether.link_length[:node],
         anchor=point,
         anchor_length=0.0,
+        base=None,  # it caught on something fixed in the world, not on the base
     )
     new_model = TetheredMulticopter(model.vehicle, params, model.environment)
     return new_model, state.with_tether(state.link_directions[:node], state.link_rates[:node])
@@ -189,6 +226,7 @@ def snag(
 
 def detach(model: TetheredMulticopter, state: State) -> tuple[TetheredMulticopter, State]:
     """The tether breaks at the vehicle: continue with the vehicle alone."""
-    params = dataclasses.replace(model.tether, links=0, node_mass=0.1, link_length=0.4, anchor=None)
+    params = dataclasses.replace(model.tether, links=0, node_mass=0.1, link_length=0.4, anchor=None,
+                                 base=None)
     new_model = TetheredMulticopter(model.vehicle, params, model.environment)
     return new_model, state.with_tether(np.zeros((0, 3)), np.zeros((0, 3)))

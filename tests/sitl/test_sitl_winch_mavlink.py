@@ -32,6 +32,7 @@ class Bench:
             enabled = true
             initial_length = 3.0
             status_hz = 4.0
+            [ground_link]
             gcs_address = "127.0.0.1:{self.gcs_port}"
         """)
         self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.gcs_port}", source_system=255,

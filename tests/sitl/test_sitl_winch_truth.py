@@ -22,7 +22,8 @@ def test_truth_carries_the_winch_and_follows_a_winch_command(tmp_path):
         [winch]
         enabled = true
         initial_length = 4.0
-        mavlink_port = {winch_port}
+        [ground_link]
+        port = {winch_port}
         gcs_address = "127.0.0.1:{gcs_port}"
     """)
     server = ServerProcess(tmp_path, "--lockstep", "--speed", "0", config_text=config, zenoh=True)

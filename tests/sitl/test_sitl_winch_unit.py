@@ -37,8 +37,6 @@ def test_off_by_default_and_the_fixed_tether_unchanged():
         ({"initial_length": 200.0}, "winch.initial_length", "max_length"),
         ({"initial_length": 1.2}, "winch.initial_length", "anchor"),
         ({"linear_density": 0.0}, "winch.linear_density", "> 0"),
-        ({"gcs_address": "14550"}, "winch.gcs_address", "host:port"),
-        ({"mavlink_port": 70000}, "winch.mavlink_port", "0..65535"),
     ],
 )
 def test_bad_winch_values_name_the_key(winch, key, words):
