@@ -221,6 +221,18 @@ def evaluate(
         return Verdict(
             name, kind, measured <= a["max_deg"], measured, a["max_deg"], "deg", window, "largest tilt"
         )
+    if kind in ("min_base_travel", "min_base_heave"):  # the base did what the scenario says it does
+        anchor = np.column_stack([rec["anchor_north"], rec["anchor_east"], rec["anchor_down"]])[inside]
+        anchor = anchor[np.all(np.isfinite(anchor), axis=1)]
+        if len(anchor) == 0:
+            return Verdict(name, kind, False, None, a["min"], "m", window, "no anchor in the window")
+        if kind == "min_base_travel":
+            measured = float(np.hypot(*(anchor[-1, :2] - anchor[0, :2])))
+            detail = "horizontal distance the anchor moved from the window's start to its end"
+        else:
+            measured = float(np.ptp(anchor[:, 2]))
+            detail = "range of the anchor's height over the window (its heave)"
+        return Verdict(name, kind, measured >= a["min"], measured, a["min"], "m", window, detail)
     if kind in WINCH_CRITERIA:
         column, compare, unit, detail = WINCH_CRITERIA[kind]
         values = _finite(rec[column][inside])

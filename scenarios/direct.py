@@ -43,7 +43,8 @@ POSITION_RATE_HZ = 50.0  # the autopilot's position loop (flight_stack.POSITION_
 DEFAULT_SAMPLE_HZ = 125.0  # rows per second when [output] sample_hz is 0: the server's truth rate
 # The scripted pilot's modes under the names PX4 (and the sitl autopilot) gives them; on the ground,
 # armed or not, PX4 sits in HOLD.
-PX4_MODE = {"disarmed": "HOLD", "idle": "HOLD", "takeoff": "TAKEOFF", "hold": "HOLD", "land": "LAND"}
+PX4_MODE = {"disarmed": "HOLD", "idle": "HOLD", "takeoff": "TAKEOFF", "hold": "HOLD", "land": "LAND",
+            "follow": "FOLLOW_TARGET"}
 E3 = np.array([0.0, 0.0, 1.0])
 
 
@@ -195,6 +196,9 @@ class DirectPilot:
         self.hold_speed = math.nan
         self.land_xy = np.zeros(2)
         self.last_position = np.array(home, dtype=float)
+        self.follow_offset = np.zeros(3)
+        # Where the base (its anchor) is and how it moves at a time: what a follow target reports.
+        self.base_at: Callable[[float], tuple[np.ndarray, np.ndarray]] | None = None
         self.flew = hovering_at is not None  # since arming: which auto-disarm delay applies
         if hovering_at is None:
             self.armed, self.ground, self.mode = False, True, "disarmed"
@@ -253,6 +257,15 @@ class DirectPilot:
         self.hold_speed = math.nan if speed is None else float(speed)
         return None
 
+    def follow(self, offset: np.ndarray) -> str | None:
+        """Hold `offset` (NED, m) from the moving base, its velocity fed forward (PX4's follow-target)."""
+        if not self.flying:
+            return "Follow denied: not flying"
+        if self.base_at is None:
+            return "Follow denied: no follow target (the tether has no anchor)"
+        self.mode, self.follow_offset = "follow", np.array(offset, dtype=float)
+        return None
+
     def land(self) -> str | None:
         if not self.flying:
             return "AUTO_LAND denied: not flying"
@@ -301,7 +314,7 @@ class DirectPilot:
         else:
             self.landed_since = math.nan
 
-    def _navigate(self, est: Truth) -> Setpoint:
+    def _navigate(self, now: float, est: Truth) -> Setpoint:
         """The navigator's setpoint for the current mode."""
         p = self.params
         cruise = min(p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"])
@@ -322,6 +335,12 @@ class DirectPilot:
             sp.position = self.hold_target.copy()
             if math.isfinite(self.hold_speed):
                 sp.max_horizontal_speed = min(self.hold_speed, p["MPC_XY_VEL_MAX"])
+        elif self.mode == "follow":
+            position, velocity = self.base_at(now)
+            sp.position = position + self.follow_offset
+            sp.velocity = np.array(velocity, dtype=float)
+            self.hold_target = sp.position.copy()
+            sp.max_horizontal_speed = p["MPC_XY_VEL_MAX"]
         elif self.mode == "land":
             sp.position = np.array([math.nan, math.nan, math.nan])
             sp.position[:2] = self.land_xy
@@ -333,7 +352,7 @@ class DirectPilot:
         """50 Hz: landed detection, navigation, then position PD to a thrust vector and attitude setpoint."""
         self.last_position = est.position.copy()
         self._landed_detector(now, dt, est)
-        sp = self._navigate(est)
+        sp = self._navigate(now, est)
         self.setpoint = sp
         g = self.gains
         if not self.armed or sp.idle:
@@ -389,6 +408,9 @@ class DirectSession:
     def goto(self, target: np.ndarray, speed: float | None) -> str | None:
         return self.pilot.goto(target, speed)
 
+    def follow(self, offset: np.ndarray) -> str | None:
+        return self.pilot.follow(offset)
+
     def land(self) -> str | None:
         return self.pilot.land()
 
@@ -422,6 +444,7 @@ def observation(
     theta = np.degrees(model.link_angles(state)) if model.links else np.zeros(0)
     tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(state.attitude[2, 2])))))
     landed = on_ground(state.position, state.velocity, model.vehicle.gear_height)
+    base = model.anchor_at(now)[0] if model.links and model.tether.anchor is not None else np.full(3, math.nan)
     return {
         "time": now,
         "altitude": -float(state.position[2]),
@@ -439,6 +462,9 @@ def observation(
         "armed": pilot.armed,
         "disarmed": not pilot.armed,
         "reached": timeline.reached(state.position),
+        "base_north": float(base[0]),
+        "base_east": float(base[1]),
+        "base_down": float(base[2]),
     }
 
 
@@ -460,6 +486,8 @@ def run_direct(scenario: Scenario, progress: Callable[[float], None] | None = No
     pilot = DirectPilot(
         params, home, math.radians(start.yaw_deg), state.position.copy() if hovering else None
     )
+    if world_.model.links and world_.model.tether.anchor is not None:
+        pilot.base_at = lambda t: world_.model.anchor_at(t)
     session = DirectSession(pilot, world_)
     timeline = Timeline(
         scenario.steps, home=pilot.home.copy(), acceptance=(params["NAV_ACC_RAD"], params["NAV_MC_ALT_RAD"])
@@ -540,7 +568,8 @@ def _sample(
     pilot: DirectPilot,
 ) -> Sample:
     q = state.link_directions
-    anchor = model.anchor_at(state.time)[0] if model.links and model.tether.anchor is not None else np.full(3, math.nan)
+    anchored = model.links and model.tether.anchor is not None
+    anchor = model.anchor_at(state.time)[0] if anchored else np.full(3, math.nan)
     reading = world_.winch.reading(state) if world_.winch is not None else None
     return Sample(
         time=now,

@@ -124,6 +124,33 @@ def winch(rec: Recording, path: Path, title: str) -> Path:
     return _save(fig, path)
 
 
+def base(rec: Recording, path: Path, title: str) -> Path:
+    """The moving base: the anchor's track against the vehicle's, per axis, and their difference."""
+    t = rec.time
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    for ax, (name, sign, label) in zip(axes, (("north", 1.0, "north (m)"), ("east", 1.0, "east (m)"),
+                                              ("down", -1.0, "up (m)")), strict=True):
+        ax.plot(t, sign * rec[f"anchor_{name}"], label="anchor (on the base)")
+        ax.plot(t, sign * rec[name], linewidth=0.8, label="vehicle")
+        if rec.has(f"target_{name}"):
+            ax.plot(t, sign * rec[f"target_{name}"], "--", linewidth=0.8, label="target")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[0].set_title(f"{title}: the moving base")
+    axes[2].set_xlabel("Time (s)")
+    return _save(fig, path)
+
+
+def moving_anchor(rec: Recording) -> bool:
+    """True when the anchor moved during the run (a truck or ship base)."""
+    if not rec.has("anchor_north") or not len(rec.time):
+        return False
+    anchor = np.column_stack([rec["anchor_north"], rec["anchor_east"], rec["anchor_down"]])
+    anchor = anchor[np.all(np.isfinite(anchor), axis=1)]
+    return len(anchor) > 1 and float(np.max(np.ptp(anchor, axis=0))) > 1e-6
+
+
 def tether_shape(rec: Recording, path: Path, title: str, count: int) -> Path:
     """Snapshots of the tether: side view (north, altitude) and top view (east, north)."""
     nodes = rec.nodes
@@ -162,6 +189,8 @@ def all_figures(rec: Recording, out_dir: Path, title: str, snapshots: int) -> di
     figures["tension"] = tension(rec, out_dir / "tension.png", title)
     if rec.has("winch_speed") and np.any(np.isfinite(rec["winch_speed"])):
         figures["winch"] = winch(rec, out_dir / "winch.png", title)
+    if moving_anchor(rec):
+        figures["base"] = base(rec, out_dir / "base.png", title)
     if rec.links and snapshots:
         figures["tether_shape"] = tether_shape(rec, out_dir / "tether_shape.png", title, snapshots)
     return figures

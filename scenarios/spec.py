@@ -28,7 +28,8 @@ from sitl.config import describe_value
 
 MODES = ("sitl", "direct")
 # Sections of the physics server's configuration a scenario may override, checked by sitl.config.
-SIM_SECTIONS = ("home", "vehicle", "rotors", "tether", "winch", "environment", "wind", "sensors", "rates")
+SIM_SECTIONS = ("home", "vehicle", "rotors", "tether", "winch", "base", "environment", "wind", "sensors",
+                "rates")
 SIM_SCALARS = ("preset", "vehicle_name")
 # Sections the runner owns: a scenario may not set them, and is told why.
 RUNNER_OWNED = {
@@ -36,6 +37,7 @@ RUNNER_OWNED = {
     "link": "the runner sets the simulator link (free ports, lockstep, --speed)",
     "zenoh": "the runner opens Zenoh on a free port",
     "log": "the runner writes everything into --out DIR",
+    "ground_link": "the runner points the ground hardware's link at its ground station and the autopilot",
 }
 TOP_LEVEL = (
     "name",
@@ -203,6 +205,9 @@ ACTIONS: dict[str, dict[str, tuple[Any, Any]]] = {
     "disarm": {"force": (boolean, False)},
     "takeoff": {"altitude": (_positive, REQUIRED), "wait": (boolean, True)},
     "hold": {"duration": (_non_negative, REQUIRED)},
+    # Hold a place relative to the moving base ([base]): m north, east and up of its anchor.
+    "follow": {"duration": (_non_negative, REQUIRED), "north": (_any_number, 0.0), "east": (_any_number, 0.0),
+               "up": (_any_number, REQUIRED)},
     "wait": {"duration": (_non_negative, REQUIRED)},
     "goto": {
         "position": (_vec3, None),
@@ -241,6 +246,8 @@ CRITERIA: dict[str, dict[str, tuple[Any, Any]]] = {
     "min_tension": {"min": (_any_number, REQUIRED)},
     "max_slack": {"max": (_positive, REQUIRED)},
     "min_tether_length": {"min": (_positive, REQUIRED)},
+    "min_base_travel": {"min": (_positive, REQUIRED)},
+    "min_base_heave": {"min": (_positive, REQUIRED)},
 }
 CRITERION_COMMON = ("kind", "name", *WINDOW_KEYS)
 
@@ -675,6 +682,12 @@ class Scenario:
         names = [s.name for s in self.steps if s.name]
         for i, step in enumerate(self.steps):
             step.check(f"steps[{i}].")
+            if step.action == "follow" and self.mode != "direct":
+                raise ScenarioError(
+                    f"steps[{i}].action",
+                    "follow needs mode 'direct' for now: the sitl runner does not yet command the "
+                    "autopilot's follow mode",
+                )
             if (
                 self.mode == "direct"
                 and step.action == "fault"

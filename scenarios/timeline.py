@@ -32,10 +32,22 @@ class Pilot(Protocol):
     def disarm(self, force: bool) -> str | None: ...
     def takeoff(self, target: np.ndarray) -> str | None: ...
     def hold(self, target: np.ndarray) -> str | None: ...
+    def follow(self, offset: np.ndarray) -> str | None: ...
     def goto(self, target: np.ndarray, speed: float | None) -> str | None: ...
     def land(self) -> str | None: ...
     def inject(self, command: faults.Command) -> str | None: ...
     def set_param(self, name: str, value: float) -> str | None: ...
+
+
+def follow_offset(step: Step) -> np.ndarray:
+    """A follow step's place relative to the base, NED (m)."""
+    a = step.args
+    return np.array([a["north"], a["east"], -a["up"]], dtype=float)
+
+
+def base_position(observation: Mapping[str, float | bool]) -> np.ndarray:
+    """Where the base's anchor is (NED, m), from the observation (NaN where unknown)."""
+    return np.array([float(observation.get(k, math.nan)) for k in ("base_north", "base_east", "base_down")])
 
 
 @dataclass
@@ -109,7 +121,7 @@ class Timeline:
                 record = self.records[self.index]
                 if math.isnan(record.started):
                     record.started = now
-                reason = self._act(step, now, position, pilot)
+                reason = self._act(step, now, position, pilot, observation)
                 if (
                     reason
                     and step.action in RETRIED_ACTIONS
@@ -159,7 +171,8 @@ class Timeline:
             return step.when.holds(observation)
         return True
 
-    def _act(self, step: Step, now: float, position: np.ndarray, pilot: Pilot) -> str | None:
+    def _act(self, step: Step, now: float, position: np.ndarray, pilot: Pilot,
+             observation: Mapping[str, float | bool]) -> str | None:
         a = step.args
         if step.action == "arm":
             return pilot.arm()
@@ -175,6 +188,12 @@ class Timeline:
             if np.any(np.isnan(self.target)):
                 self.target = np.array(position, dtype=float)
             return pilot.hold(self.target.copy())
+        if step.action == "follow":
+            offset = follow_offset(step)
+            reason = pilot.follow(offset)
+            if not reason:
+                self.target = base_position(observation) + offset
+            return reason
         if step.action == "goto":
             if "position" in a:
                 target = np.array(a["position"], dtype=float)
@@ -200,7 +219,9 @@ class Timeline:
         self, step: Step, now: float, observation: Mapping[str, float | bool], believed: np.ndarray
     ) -> bool:
         a = step.args
-        if step.action in ("hold", "wait"):
+        if step.action == "follow":  # the target rides the base
+            self.target = base_position(observation) + follow_offset(step)
+        if step.action in ("hold", "wait", "follow"):
             return now - self.phase_since >= a["duration"] - 1e-9
         if step.action == "wait_until":
             return a["condition"].holds(observation)

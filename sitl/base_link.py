@@ -95,7 +95,8 @@ class BaseComponent:
 
     def _target(self, time_us: int) -> bytes:
         self.targets_sent += 1
-        return follow_target(self.mav, time_us, self.motion.sample(time_us * 1e-6), self.geodetic).pack(self.mav)
+        sample = self.motion.sample(time_us * 1e-6)
+        return follow_target(self.mav, time_us, sample, self.geodetic).pack(self.mav)
 
     def handle(self, message: mavlink.MAVLink_message, sender: tuple[str, int], link: GroundLink) -> bool:
         if message.target_system != self.system_id:

@@ -866,7 +866,8 @@ def _address_ok(address: str) -> bool:
 
 def _validate_ground_link(g: GroundLinkConfig, need: Any) -> None:
     need(0 <= g.port <= 65535, "ground_link.port", f"expected 0..65535, got {g.port!r}")
-    need(_address_ok(g.gcs_address), "ground_link.gcs_address", f"expected 'host:port', got {g.gcs_address!r}")
+    need(_address_ok(g.gcs_address), "ground_link.gcs_address",
+         f"expected 'host:port', got {g.gcs_address!r}")
     need(not g.autopilot_address or _address_ok(g.autopilot_address), "ground_link.autopilot_address",
          f"expected 'host:port' or '' (none), got {g.autopilot_address!r}")
 
@@ -877,7 +878,8 @@ def _validate_base(config: SimConfig, need: Any) -> None:
     need(b.kind in BASE_KINDS, "base.kind", f"expected one of {list(BASE_KINDS)}, got {b.kind!r}")
     need(b.follow_target in FOLLOW_TARGET_MODES, "base.follow_target",
          f"expected one of {list(FOLLOW_TARGET_MODES)}, got {b.follow_target!r}")
-    need(b.follow_target_hz > 0, "base.follow_target_hz", f"expected a number > 0, got {b.follow_target_hz!r}")
+    need(b.follow_target_hz > 0, "base.follow_target_hz",
+         f"expected a number > 0, got {b.follow_target_hz!r}")
     need(0 <= b.system_id <= 255, "base.system_id", f"expected 0..255, got {b.system_id!r}")
     system_id = base_system_id(config)
     need(system_id != config.link.system_id and 1 <= system_id <= 255, "base.system_id",

@@ -244,7 +244,7 @@ class SimulationServer:
                                              lambda: winch.reading(self.state)))
             names.append(f"winch ({config.link.system_id}, 169)")
         base = config.base
-        if self.model.tether.moving_base and base.follow_target != "off" or base.follow_target == "on":
+        if (self.model.tether.moving_base and base.follow_target != "off") or base.follow_target == "on":
             from sitl.base_link import BaseComponent
             from vehicle_model.base_motion import UniformBase
 

@@ -14,7 +14,6 @@ import numpy as np
 
 from sitl.config import SimConfig, TetherConfig, WindConfig
 from sitl.sensors import derived_seed
-from vehicle_model.base_motion import BaseMotion, SeaState, Ship, Truck
 from vehicle_model import (
     Environment,
     Gust,
@@ -28,6 +27,7 @@ from vehicle_model import (
     rotation_from_euler,
     rotors,
 )
+from vehicle_model.base_motion import BaseMotion, SeaState, Ship, Truck
 
 
 def vehicle_params(config: SimConfig) -> VehicleParams:
@@ -82,7 +82,8 @@ def tether_params(tether: TetherConfig, base: BaseMotion | None = None) -> Tethe
         paper_epsilon=tether.paper_epsilon,
         diameter=tether.diameter,
         drag_coefficient=tether.drag_coefficient,
-        anchor=None if base is not None else np.array(tether.anchor, dtype=float) if tether.anchored else None,
+        # On a moving base the anchor is where the base has it at t = 0 (TetherParams fills it in).
+        anchor=np.array(tether.anchor, dtype=float) if tether.anchored and base is None else None,
         anchor_stiffness=tether.anchor_stiffness,
         anchor_damping=tether.anchor_damping,
         anchor_length=tether.anchor_length,
