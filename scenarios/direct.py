@@ -444,7 +444,8 @@ def observation(
     theta = np.degrees(model.link_angles(state)) if model.links else np.zeros(0)
     tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(state.attitude[2, 2])))))
     landed = on_ground(state.position, state.velocity, model.vehicle.gear_height)
-    base = model.anchor_at(now)[0] if model.links and model.tether.anchor is not None else np.full(3, math.nan)
+    anchored = model.links and model.tether.anchor is not None
+    base = model.anchor_at(now)[0] if anchored else np.full(3, math.nan)
     return {
         "time": now,
         "altitude": -float(state.position[2]),

@@ -166,6 +166,11 @@ class GroundWinch:
                                                    moment)
         return s
 
+    def warm_up(self, s: State, dt: float) -> None:
+        """One step whose result is dropped: it compiles (or loads) the reeling kernels before the first
+        frame, which would otherwise wait tens of seconds on a cold cache."""
+        winch.step(self.tether, self.drum, self.command, s, dt, 0.0, np.zeros(3))
+
     def model_of(self, s: State) -> TetheredMulticopter:
         """The fixed-length model of the present cut (node positions, forces, shape for truth); the same
         instant asked twice (the truth sample and the divergence ring) builds it once."""

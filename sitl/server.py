@@ -284,6 +284,8 @@ class SimulationServer:
         warm.heartbeat()
         if self.winch is None:
             self.model.step(s, self.dt, 0.0, zero)
+        else:
+            self.winch.warm_up(s, self.dt)
         json.dumps(
             truth.state_payload(
                 self.config.vehicle_name,

@@ -42,6 +42,12 @@ def _norm(v: Sequence[float] | None) -> float | None:
     return None if v is None else math.sqrt(sum(x * x for x in v))
 
 
+def _base_kind(base: Any) -> str | None:
+    """The moving base's kind ('truck', 'ship'), None on fixed ground (the anchor itself is `anchor`)."""
+    kind = base.get("kind") if isinstance(base, Mapping) else None
+    return kind if isinstance(kind, str) else None
+
+
 def _winch(winch: Any) -> dict[str, Any]:
     """The ground winch's numbers for the page (all None without a winch)."""
     w = winch if isinstance(winch, Mapping) else {}
@@ -144,6 +150,7 @@ class FrameBuilder:
             "tension_vehicle": _norm(_vector(tether.get("tension_at_vehicle"))),
             "tension_anchor": _norm(_vector(tether.get("tension_at_anchor"))),
             **_winch(tether.get("winch")),
+            "base_kind": _base_kind(truth.get("base")),
             "motors": commands,
             "rtf": self._real_time_factor(truth, received),
         }

@@ -98,6 +98,21 @@ def test_mode_specific_mistakes_are_refused() -> None:
     assert unknown.key == "personality" and "ardupilot" in unknown.message
 
 
+def test_the_base_is_a_physics_section_and_follow_a_direct_mode_step() -> None:
+    base = GOOD + '\n[base]\nkind = "truck"\nspeed = 4.0\n'
+    assert parse(base, "truck.toml").sim_config().base.speed == 4.0
+    wrong = _error(GOOD + '\n[base]\nkind = "boat"\n')
+    assert wrong.key == "base.kind" and "truck" in wrong.message
+    follow = GOOD + '\n[[steps]]\naction = "follow"\nup = 20.0\nduration = 5.0\n'
+    step = parse(follow, "follow.toml").steps[-1]
+    assert (step.args["north"], step.args["east"], step.args["up"]) == (0.0, 0.0, 20.0)
+    missing = _error(GOOD + '\n[[steps]]\naction = "follow"\nduration = 5.0\n')
+    assert missing.key == "steps[2].up" and "required" in missing.message
+    assert "follow needs mode 'direct'" in _error(follow.replace('mode = "direct"', 'mode = "sitl"')).message
+    owned = _error(GOOD + '\n[ground_link]\nport = 5\n')
+    assert owned.key == "ground_link" and "runner" in owned.message
+
+
 def test_the_command_line_refuses_a_broken_file_and_runs_nothing(tmp_path: Path) -> None:
     broken = tmp_path / "broken.toml"
     broken.write_text(GOOD.replace("duration = 3.0", "duration = -3.0"))

@@ -39,3 +39,29 @@ def test_winch_climb_passes_in_sitl_with_winch_status_in_the_tlog(tmp_path: Path
     truth = np.interp(stamps, result.time, result.series["tether_length"])
     assert np.max(np.abs(lengths - truth)) < 0.1
     assert lengths.max() > 29.5 and lengths[0] < 3.5
+
+
+@pytest.mark.integration
+def test_ship_deck_hover_passes_in_sitl_with_the_base_in_the_tlog(tmp_path: Path) -> None:
+    """On the stack the drone holds its place over the heaving deck; the ground station hears the winch
+    (WINCH_STATUS) and the ship as a follow-me target (FOLLOW_TARGET from its own system id) at the
+    anchor the time series records."""
+    result = run(Scenario.load(ROOT / "scenarios" / "library" / "ship_deck_hover.toml"), tmp_path,
+                 mode="sitl", progress=False, plots=False)
+    failed = [f"{v.name}: {v.measured} vs {v.threshold}" for v in result.verdicts if not v.passed]
+    assert result.passed, failed
+
+    log = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
+    statuses, targets = [], []
+    while (msg := log.recv_match(type=["WINCH_STATUS", "FOLLOW_TARGET"])) is not None:
+        (statuses if msg.get_type() == "WINCH_STATUS" else targets).append(msg)
+    assert statuses and all((m.get_srcSystem(), m.get_srcComponent()) == (1, 169) for m in statuses)
+    stamps = np.array([m.time_usec for m in statuses[1:]]) * 1e-6
+    assert max(b - a for a, b in itertools.pairwise(stamps)) <= 0.5 and stamps[-1] >= result.time[-1] - 1.0
+    assert targets and all((m.get_srcSystem(), m.get_srcComponent()) == (101, 191) for m in targets)
+    # FOLLOW_TARGET's altitude (AMSL) is the recorded anchor's height over home's ground (488 m): the deck.
+    when = np.array([m.timestamp for m in targets[1:]]) * 1e-3
+    heights = np.array([m.alt for m in targets[1:]]) - 488.0
+    recorded = -np.interp(when, result.time, result.series["anchor_down"])
+    assert np.max(np.abs(heights - recorded)) < 0.05
+    assert np.ptp(heights) > 1.0  # the deck heaves

@@ -103,6 +103,8 @@ function showValues(f) {
   setText("position-error", fixed(f.position_error_norm, 2));
   setText("tension", fixed(f.tension_vehicle, 2));
   setText("winch", f.winch_mode == null ? "–" : `${f.winch_mode} ${fixed(f.winch_length, 1)} m`);
+  const a = Array.isArray(f.anchor) ? f.anchor : null;
+  setText("base", a === null ? "–" : `${f.base_kind ?? "fixed"} ${fixed(a[0], 1)}, ${fixed(a[1], 1)}, ${fixed(-a[2], 1)}`);
   setText("rtf", fixed(f.rtf, 2));
   setText("sim-status", f.sim_status ?? "–");
   const ages = [f.truth_age, f.mavlink_age].filter(a => typeof a === "number");
