@@ -244,7 +244,7 @@ class SimulationServer:
                                              lambda: winch.reading(self.state)))
             names.append(f"winch ({config.link.system_id}, 169)")
         base = config.base
-        if self.model.tether.moving_base and base.follow_target != "off" or base.follow_target == "on":
+        if (self.model.tether.moving_base and base.follow_target != "off") or base.follow_target == "on":
             from sitl.base_link import BaseComponent
             from vehicle_model.base_motion import UniformBase
 
@@ -284,6 +284,8 @@ class SimulationServer:
         warm.heartbeat()
         if self.winch is None:
             self.model.step(s, self.dt, 0.0, zero)
+        else:
+            self.winch.warm_up(s, self.dt)
         json.dumps(
             truth.state_payload(
                 self.config.vehicle_name,
