@@ -74,7 +74,10 @@ class Stack:
         zenoh: bool = False,
         gcs_remote: int | None = None,
         personality: str = "px4",
+        ground_hardware: bool = False,
     ) -> None:
+        """`ground_hardware`: the server's ground link (winch, moving base) reports to the autopilot's
+        GCS port too, as `tethersim up` sets it up."""
         self.tmp = tmp
         self.personality = personality
         self.tcp_port = free_port(socket.SOCK_STREAM)  # the ardupilot personality's MAVLink TCP port
@@ -102,6 +105,7 @@ class Stack:
                 str(tmp / "sim"),
                 "--log-level",
                 "WARNING",
+                *(["--autopilot-gcs", f"127.0.0.1:{self.gcs_port}"] if ground_hardware else []),
                 *sim_args,
             ],
             cwd=ROOT,

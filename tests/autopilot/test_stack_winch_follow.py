@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from stack_procs import Gcs, Stack, mavutil
+from stack_procs import Gcs, Stack, free_port, mavutil
 
 pytestmark = pytest.mark.integration
 M = mavutil.mavlink
@@ -119,10 +119,14 @@ class FakeBase:
         self.conn.close()
 
 
-def local(msg, home) -> tuple[float, float]:
-    north = math.radians(msg.lat * 1e-7 - home.latitude * 1e-7) * 6_378_137.0
-    east = math.radians(msg.lon * 1e-7 - home.longitude * 1e-7) * 6_378_137.0 * math.cos(
-        math.radians(home.latitude * 1e-7))
+def local(msg, origin) -> tuple[float, float]:
+    """North, east (m) of a message's lat/lon (degE7) from another's (HOME_POSITION's latitude/longitude,
+    or lat/lon)."""
+    def degrees(m):
+        return (m.latitude, m.longitude) if hasattr(m, "latitude") else (m.lat, m.lon)
+    (lat, lon), (lat0, lon0) = degrees(msg), degrees(origin)
+    north = math.radians((lat - lat0) * 1e-7) * 6_378_137.0
+    east = math.radians((lon - lon0) * 1e-7) * 6_378_137.0 * math.cos(math.radians(lat0 * 1e-7))
     return north, east
 
 
@@ -183,5 +187,43 @@ def test_follow_target_mode_follows_a_moving_base_and_holds_when_it_is_lost(tmp_
     finally:
         if base is not None:
             base.close()
+        gcs.close()
+        stack.stop()
+
+
+def test_the_servers_truck_is_followed_with_the_tether_anchored_on_it(tmp_path):
+    """The physics server's own moving base: a truck carrying the tether's anchor reports itself with
+    FOLLOW_TARGET on the ground link; the autopilot follows it, the reach measured from the truck."""
+    gcs_port = free_port()
+    config = tmp_path / "truck.toml"
+    config.write_text(
+        "[base]\nkind = 'truck'\nspeed = 2.0\nstart_time = 30.0\nanchor_offset = [0.0, 0.0, 0.0]\n"
+        f"[ground_link]\ngcs_address = '127.0.0.1:{gcs_port}'\n"
+    )
+    params = ("--param", "TET_ANCHOR_MODE=1", "--param", "FLW_TGT_HT=5", "--param", "TET_ANCHOR_N=0")
+    stack = Stack(tmp_path, sim_args=("--config", str(config)), autopilot_args=params, gcs_remote=gcs_port,
+                  ground_hardware=True)
+    gcs = Gcs.of(stack)
+    try:
+        gcs.connect()
+        home = gcs.wait(lambda m: True, ("HOME_POSITION",), 30.0, "home")
+        target = gcs.wait(lambda m: True, ("FOLLOW_TARGET",), 30.0, "the truck's FOLLOW_TARGET")
+        base_system = target.get_srcSystem()
+        assert base_system != 1
+        gcs.take_off(home.altitude * 1e-3 + 5.0)
+        ack = gcs.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 8)
+        assert ack.result == 0, gcs.texts
+        errors, travelled, first = [], 0.0, None
+        while travelled < 16.0:  # 8 s at 2 m/s once it has set off
+            target = gcs.wait(lambda m: m.get_srcSystem() == base_system, ("FOLLOW_TARGET",), 30.0, "truck")
+            here = gcs.position()
+            first = target if first is None else first
+            travelled = local(target, first)[0]
+            n, e = local(here, target)
+            errors.append((travelled, math.hypot(n, e), math.hypot(target.vel[0], target.vel[1])))
+        moving = [err for dist, err, speed in errors if dist > 8.0]
+        assert moving and max(moving) < 1.5, errors[-5:]  # above the truck as it drives on
+        assert "Follow target lost" not in "".join(gcs.texts)
+    finally:
         gcs.close()
         stack.stop()
