@@ -7,6 +7,7 @@ import contextlib
 import math
 import os
 import queue
+import signal
 import socket
 import subprocess
 import sys
@@ -424,3 +425,23 @@ class Gcs:
         ack = self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, altitude)
         assert ack.result == 0, self.texts
         self.wait(self.mode_is(4, 3), ("HEARTBEAT",), timeout, "AUTO.LOITER after takeoff")
+
+
+def stop_mavproxy(child) -> None:
+    """`exit` to MAVProxy in its pseudo-terminal, as a user quits it; a MAVProxy whose threads linger is
+    killed and reaped (on a loaded machine it can take longer than pexpect's 0.1 s to die)."""
+    import pexpect  # only the MAVProxy tests need it
+
+    if child.isalive():
+        with contextlib.suppress(OSError):
+            child.sendline("exit")
+        with contextlib.suppress(pexpect.TIMEOUT, pexpect.EOF):
+            child.expect(pexpect.EOF, timeout=10)
+    if child.isalive():
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(child.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 10.0
+        while child.isalive() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    with contextlib.suppress(Exception):  # the child is gone; only the terminal is left to close
+        child.close(force=True)

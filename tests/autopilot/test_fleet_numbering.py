@@ -30,7 +30,8 @@ def test_one_vehicle_starts_exactly_what_it_started_before_fleets() -> None:
     py = [sys.executable, "-m", "scenarios.cli"]
     children = dict(launcher.child_commands(args))
     assert children["physics server"] == [*py, "sim", "--port", "4560", "--speed", "1.0", "--seed", "0",
-                                          "--zenoh-listen", "tcp/127.0.0.1:7447", "--vehicle", "drone1"]
+                                          "--zenoh-listen", "tcp/127.0.0.1:7447", "--vehicle", "drone1",
+                                          "--autopilot-gcs", "127.0.0.1:18570"]  # the ground hardware reports
     assert children["autopilot"] == [*py, "autopilot", "--sim", "127.0.0.1:4560", "--gcs-port", "18570",
                                      "--gcs-remote", "127.0.0.1:14550", "--api-port", "14580",
                                      "--api-remote", "127.0.0.1:14540", "--log-dir", "logs",

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pexpect
 import pytest
-from stack_procs import ROOT, TETHERSIM, Gcs, mavutil, wait_tcp
+from stack_procs import ROOT, TETHERSIM, Gcs, mavutil, stop_mavproxy, wait_tcp
 
 from autopilot_bridge import geo
 
@@ -151,8 +151,7 @@ class TestArduPilotClients:
             until(lambda m: m.get_srcComponent() == 1 and not m.base_mode & 128, vehicle, 90.0, "disarmed")
             assert relative_alt(watch) < 0.4
         finally:
-            child.sendline("exit")
-            child.close(force=True)
+            stop_mavproxy(child)
 
 
     def test_dronekit_readme_flow(self, ardupilot_up):

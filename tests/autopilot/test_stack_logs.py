@@ -14,7 +14,7 @@ import time
 import pexpect
 import pytest
 from pyulog import ULog
-from stack_procs import ROOT, TETHERSIM, Gcs, Stack, free_port, mavutil
+from stack_procs import ROOT, TETHERSIM, Gcs, Stack, free_port, mavutil, stop_mavproxy
 
 from autopilot_bridge.params import ParamTable
 
@@ -171,12 +171,7 @@ class MavProxy:
         return self.proc.match
 
     def close(self) -> None:
-        self.proc.sendline("exit")
-        try:
-            self.proc.expect(pexpect.EOF, timeout=10)
-        except (pexpect.TIMEOUT, pexpect.EOF):
-            pass
-        self.proc.close(force=True)
+        stop_mavproxy(self.proc)
 
 
 def test_mavproxy_log_list_and_download(flown, tmp_path):

@@ -14,7 +14,7 @@ import sys
 
 import pexpect
 import pytest
-from stack_procs import Stack
+from stack_procs import Stack, stop_mavproxy
 
 from autopilot_bridge.params import SPECS
 
@@ -31,14 +31,6 @@ def mavproxy(port: int, tmp_path):
     )
 
 
-def quit_mavproxy(child) -> None:
-    child.sendline("exit")
-    try:
-        child.expect(pexpect.EOF, timeout=10)
-    except pexpect.TIMEOUT:  # its threads may linger after "exit": stop it
-        child.terminate(force=True)
-
-
 def test_mavproxy_gets_the_parameters_without_an_ftp_timeout(tmp_path):
     s = Stack(tmp_path)
     child = mavproxy(s.gcs_remote, tmp_path)
@@ -47,10 +39,8 @@ def test_mavproxy_gets_the_parameters_without_an_ftp_timeout(tmp_path):
         index = child.expect([r"Received (\d+) parameters\r?\n", "FTP: request timed out"])
         assert index == 0, child.before
         assert int(child.match.group(1)) == len(SPECS)
-        quit_mavproxy(child)
     finally:
-        if child.isalive():
-            child.terminate(force=True)
+        stop_mavproxy(child)
         s.stop()
 
 
@@ -68,9 +58,8 @@ def test_mavproxy_signing_key_as_documented(tmp_path):
         child.sendline("signing key mypassphrase")
         child.expect("Setup signing key")
         child.sendline("arm throttle")
-        child.expect("Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", timeout=30)
-        quit_mavproxy(child)
+        # Signed, the arm is carried out: its ACK, or (should MAVProxy print the state first) ARMED.
+        child.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED|\bARMED\r?\n", timeout=30)
     finally:
-        if child.isalive():
-            child.terminate(force=True)
+        stop_mavproxy(child)
         s.stop()

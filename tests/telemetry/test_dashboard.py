@@ -78,6 +78,8 @@ def shown(page) -> dict:
         ["sim-time", "mode", "armed", "altitude", "tension", "rtf", "connection"].map(
             id => [id, document.getElementById(id).textContent]))""")
     values["points"] = page.evaluate("document.getElementById('chart-altitude').data[0].x.length")
+    values["newest"] = page.evaluate("""() => { const x = document.getElementById('chart-altitude').data[0].x;
+        return x.length ? new Date(x[x.length - 1]).getTime() : null; }""")
     values["tether_nodes"] = page.evaluate("document.getElementById('view3d').data[0].x.length")
     return values
 
@@ -108,7 +110,8 @@ def test_dashboard_shows_live_changing_data(page):
     assert 1.4 < float(second["altitude"]) < 2.6
     assert second["connection"] == "live" and second["armed"] in ("ARMED", "disarmed")
     assert float(second["rtf"]) == pytest.approx(1.0)
-    assert second["points"] > first["points"] >= 5  # the time series grows at the frame rate
+    # The time series moves on at the frame rate (once its 60 s window is full it holds a steady count).
+    assert second["points"] >= first["points"] >= 5 and second["newest"] > first["newest"]
     assert second["tether_nodes"] == 21  # vehicle + 20 links' nodes of the default tether
 
 
