@@ -12,14 +12,13 @@ Commands addressed to its system are refused as UNSUPPORTED: it is a position so
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.config import BaseConfig
-from sitl.ground_link import GroundLink
+from sitl.ground_link import Cadence, GroundLink
 from sitl.truth import quaternion_from_rotation
 from vehicle_model import rotation_from_euler
 from vehicle_model.base_motion import BaseMotion, BaseSample
@@ -28,8 +27,6 @@ COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 MAV_TYPES = {"truck": mavlink.MAV_TYPE_GROUND_ROVER, "ship": mavlink.MAV_TYPE_SURFACE_BOAT}
 # FOLLOW_TARGET.est_capabilities bits: position, velocity, acceleration, attitude and rates.
 CAPABILITIES = 0b1111
-_HEARTBEAT_US = 1_000_000
-_IDLE_PERIOD_S = 1.0
 
 # (north, east, down) m -> (latitude deg, longitude deg, altitude m above mean sea level)
 Geodetic = Callable[[float, float, float], tuple[float, float, float]]
@@ -67,27 +64,12 @@ class BaseComponent:
         self.system_id = system_id
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=COMPONENT_ID)
         self.mav_type = MAV_TYPES.get(config.kind, mavlink.MAV_TYPE_GENERIC)
-        self.interval_us = round(1e6 / config.follow_target_hz)
-        self.next_target_us = 0
-        self.next_heartbeat_us = 0
-        self.last_idle_wall = -math.inf
+        self.cadence = Cadence(round(1e6 / config.follow_target_hz))
         self.targets_sent = 0
 
     def due(self, time_us: int, idle: bool) -> list[bytes]:
-        out = []
-        if idle:
-            now = time.monotonic()
-            if now - self.last_idle_wall >= _IDLE_PERIOD_S:
-                self.last_idle_wall = now
-                out += [self._heartbeat(), self._target(time_us)]
-            return out
-        if time_us >= self.next_heartbeat_us:
-            self.next_heartbeat_us = time_us + _HEARTBEAT_US
-            out.append(self._heartbeat())
-        if time_us >= self.next_target_us:
-            self.next_target_us = max(self.next_target_us + self.interval_us, time_us)
-            out.append(self._target(time_us))
-        return out
+        heartbeat, target = self.cadence.due(time_us, idle)
+        return [self._heartbeat()] * heartbeat + ([self._target(time_us)] if target else [])
 
     def _heartbeat(self) -> bytes:
         return self.mav.heartbeat_encode(self.mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,

@@ -15,7 +15,9 @@ datagram's frames are sorted by their header's message id and only those two are
 from __future__ import annotations
 
 import logging
+import math
 import socket
+import time
 from typing import Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -58,6 +60,36 @@ def command_frames(data: bytes) -> bytes:
             out += data[i:i + size]
         i += size
     return bytes(out)
+
+
+class Cadence:
+    """When a ground component's HEARTBEAT (1 Hz) and its report (every `interval_us`) are due: on
+    simulation time while the world steps, once a wall-clock second while it stands still."""
+
+    HEARTBEAT_US = 1_000_000
+    IDLE_PERIOD_S = 1.0
+
+    def __init__(self, interval_us: int) -> None:
+        self.interval_us = interval_us
+        self.next_report_us = 0
+        self.next_heartbeat_us = 0
+        self.last_idle_wall = -math.inf
+
+    def due(self, time_us: int, idle: bool) -> tuple[bool, bool]:
+        """(heartbeat due, report due) now."""
+        if idle:
+            now = time.monotonic()
+            if now - self.last_idle_wall < self.IDLE_PERIOD_S:
+                return False, False
+            self.last_idle_wall = now
+            return True, True
+        heartbeat = time_us >= self.next_heartbeat_us
+        if heartbeat:
+            self.next_heartbeat_us = time_us + self.HEARTBEAT_US
+        report = time_us >= self.next_report_us
+        if report:
+            self.next_report_us = max(self.next_report_us + self.interval_us, time_us)
+        return heartbeat, report
 
 
 class Component(Protocol):

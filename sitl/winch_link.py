@@ -13,14 +13,12 @@ reaches it. docs/sitl.md says why this process.
 from __future__ import annotations
 
 import logging
-import math
-import time
 from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.config import WinchConfig
-from sitl.ground_link import GroundLink
+from sitl.ground_link import Cadence, GroundLink
 from sitl.ground_winch import WinchReading, WinchRefused
 
 log = logging.getLogger("sitl.winch")
@@ -28,8 +26,6 @@ log = logging.getLogger("sitl.winch")
 COMPONENT_ID = mavlink.MAV_COMP_ID_WINCH  # 169
 MAV_TYPE_WINCH = 42  # common.xml MAV_TYPE_WINCH
 NEWTONS_PER_KG = 9.80665  # WINCH_STATUS.tension is in kg (force / standard gravity)
-_HEARTBEAT_US = 1_000_000
-_IDLE_PERIOD_S = 1.0  # while the world stands still: status and heartbeat on the wall clock
 
 # Called with (instance, action, length, rate); returns what the winch now does, raises WinchRefused.
 Handler = Callable[[float, float, float, float], str]
@@ -66,30 +62,15 @@ class WinchComponent:
         self.reading = reading
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=COMPONENT_ID)
         self.system_id = system_id
-        self.interval_us = round(1e6 / config.status_hz)
-        self.next_status_us = 0
-        self.next_heartbeat_us = 0
-        self.last_idle_wall = -math.inf
+        self.cadence = Cadence(round(1e6 / config.status_hz))
         self.status_sent = 0
         self.commands = 0
         self.text_id = 0
 
     def due(self, time_us: int, idle: bool) -> list[bytes]:
         """HEARTBEAT and WINCH_STATUS when due (`idle`: once a wall-clock second)."""
-        out = []
-        if idle:
-            now = time.monotonic()
-            if now - self.last_idle_wall >= _IDLE_PERIOD_S:
-                self.last_idle_wall = now
-                out += [self._heartbeat(), self._status(time_us, self.reading())]
-            return out
-        if time_us >= self.next_heartbeat_us:
-            self.next_heartbeat_us = time_us + _HEARTBEAT_US
-            out.append(self._heartbeat())
-        if time_us >= self.next_status_us:
-            self.next_status_us = max(self.next_status_us + self.interval_us, time_us)
-            out.append(self._status(time_us, self.reading()))
-        return out
+        heartbeat, status = self.cadence.due(time_us, idle)
+        return [self._heartbeat()] * heartbeat + ([self._status(time_us, self.reading())] if status else [])
 
     # ---------------------------------------------------------------- encoding
     def _heartbeat(self) -> bytes:
