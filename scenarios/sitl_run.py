@@ -132,6 +132,29 @@ class SitlPilot:
             "goto", self.gcs.command(MAV_CMD_DO_REPOSITION, params, frame=MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
         )
 
+    def follow(self, offset: np.ndarray) -> str | None:
+        """The autopilot's follow mode at `offset` (NED, m) from the base's FOLLOW_TARGET (the anchor).
+
+        ArduCopter's FOLLOW takes the offset as it is (FOLL_OFS_TYPE 0: north-east-down). PX4's
+        AUTO.FOLLOW_TARGET places the vehicle FLW_TGT_DST from the target at FLW_TGT_FA from its
+        course, FLW_TGT_HT above it (FLW_TGT_ALT_M 2): north and east here are along and across the
+        course, which is north and east for a base heading north.
+        """
+        north, east, down = (float(x) for x in offset)
+        if self.ardupilot:
+            params = {"FOLL_ENABLE": 1.0, "FOLL_OFS_TYPE": 0.0, "FOLL_OFS_X": north, "FOLL_OFS_Y": east,
+                      "FOLL_OFS_Z": down}
+            mode = (1.0, 23.0)  # FOLLOW
+        else:
+            params = {"FLW_TGT_ALT_M": 2.0, "FLW_TGT_HT": -down, "FLW_TGT_DST": math.hypot(north, east),
+                      "FLW_TGT_FA": math.degrees(math.atan2(east, north)) if north or east else 0.0}
+            mode = (1.0, 4.0, 8.0)  # AUTO.FOLLOW_TARGET
+        for name, value in params.items():
+            refused = self.set_param(name, value)
+            if refused is not None:
+                return refused
+        return self._result("follow", self.gcs.command(MAV_CMD_DO_SET_MODE, mode))
+
     def land(self) -> str | None:
         mode = (1.0, 9.0) if self.ardupilot else (1.0, 4.0, 6.0)  # LAND / AUTO.LAND
         return self._result("land", self.gcs.command(MAV_CMD_DO_SET_MODE, mode))
@@ -172,6 +195,8 @@ def _observation(truth: dict, timeline: Timeline, gear_height: float) -> tuple[d
     target = timeline.target
     given = ~np.isnan(target)
     error = float(np.linalg.norm((position - target)[given])) if np.any(given) else math.nan
+    held = truth["tether"].get("anchor")
+    anchor = [float(x) for x in held] if held else [math.nan] * 3  # a follow step's base
     return {
         "time": truth["time_usec"] * 1e-6,
         "altitude": -position[2],
@@ -189,6 +214,7 @@ def _observation(truth: dict, timeline: Timeline, gear_height: float) -> tuple[d
         "armed": armed,
         "disarmed": not armed,
         "reached": timeline.reached(position),
+        **dict(zip(("base_north", "base_east", "base_down"), anchor, strict=True)),
     }, position
 
 

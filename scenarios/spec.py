@@ -682,12 +682,6 @@ class Scenario:
         names = [s.name for s in self.steps if s.name]
         for i, step in enumerate(self.steps):
             step.check(f"steps[{i}].")
-            if step.action == "follow" and self.mode != "direct":
-                raise ScenarioError(
-                    f"steps[{i}].action",
-                    "follow needs mode 'direct' for now: the sitl runner does not yet command the "
-                    "autopilot's follow mode",
-                )
             if (
                 self.mode == "direct"
                 and step.action == "fault"
@@ -847,4 +841,6 @@ def airframe_params(config: sim_config.SimConfig) -> dict[str, float]:
         for name in ("MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TKO_SPEED", "MPC_LAND_SPEED"):
             out[name] = min(PARAM_SPECS[name].default, config.winch.max_speed)
         out["TET_WINCH_SPD"] = config.winch.max_speed  # the sitl autopilot's own limit, whatever MPC_* say
+    if config.base.moving:  # the anchor rides the base, whose FOLLOW_TARGET reports the anchor itself
+        out.update({"TET_ANCHOR_MODE": 1, "TET_ANCHOR_N": 0.0, "TET_ANCHOR_E": 0.0, "TET_ANCHOR_ALT": 0.0})
     return out

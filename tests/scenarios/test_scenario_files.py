@@ -98,7 +98,7 @@ def test_mode_specific_mistakes_are_refused() -> None:
     assert unknown.key == "personality" and "ardupilot" in unknown.message
 
 
-def test_the_base_is_a_physics_section_and_follow_a_direct_mode_step() -> None:
+def test_the_base_is_a_physics_section_and_follow_a_step() -> None:
     base = GOOD + '\n[base]\nkind = "truck"\nspeed = 4.0\n'
     assert parse(base, "truck.toml").sim_config().base.speed == 4.0
     wrong = _error(GOOD + '\n[base]\nkind = "boat"\n')
@@ -108,7 +108,7 @@ def test_the_base_is_a_physics_section_and_follow_a_direct_mode_step() -> None:
     assert (step.args["north"], step.args["east"], step.args["up"]) == (0.0, 0.0, 20.0)
     missing = _error(GOOD + '\n[[steps]]\naction = "follow"\nduration = 5.0\n')
     assert missing.key == "steps[2].up" and "required" in missing.message
-    assert "follow needs mode 'direct'" in _error(follow.replace('mode = "direct"', 'mode = "sitl"')).message
+    assert parse(follow.replace('mode = "direct"', 'mode = "sitl"'), "f.toml").steps[-1].action == "follow"
     owned = _error(GOOD + '\n[ground_link]\nport = 5\n')
     assert owned.key == "ground_link" and "runner" in owned.message
 

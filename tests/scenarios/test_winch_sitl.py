@@ -65,3 +65,20 @@ def test_ship_deck_hover_passes_in_sitl_with_the_base_in_the_tlog(tmp_path: Path
     recorded = -np.interp(when, result.time, result.series["anchor_down"])
     assert np.max(np.abs(heights - recorded)) < 0.05
     assert np.ptp(heights) > 1.0  # the deck heaves
+
+
+@pytest.mark.integration
+def test_truck_follow_passes_in_sitl_in_the_autopilots_follow_mode(tmp_path: Path) -> None:
+    """The follow step on the stack: the runner sets the follow parameters and AUTO.FOLLOW_TARGET; the
+    autopilot follows the server's truck by its FOLLOW_TARGET, within the scenario's metre."""
+    result = run(Scenario.load(ROOT / "scenarios" / "library" / "truck_follow.toml"), tmp_path, mode="sitl",
+                 progress=False, plots=False)
+    failed = [f"{v.name}: {v.measured} vs {v.threshold}" for v in result.verdicts if not v.passed]
+    assert result.passed, failed
+
+    log = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
+    following = 0
+    while (msg := log.recv_match(type="HEARTBEAT")) is not None:
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == (1, 1):
+            following += (msg.custom_mode >> 16) & 0xFF == 4 and msg.custom_mode >> 24 == 8  # AUTO, FOLLOW
+    assert following >= 15  # a heartbeat a second through the 25 s of following
