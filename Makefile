@@ -30,8 +30,8 @@ lint: $(VENV)/.installed-test
 
 test: $(VENV)/.installed-test
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not serial"
-	$(BIN)/python -m pytest -m serial
+	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not serial" --durations=15
+	$(BIN)/python -m pytest -m serial --durations=5
 
 bench: $(VENV)/.installed-bench
 	$(BIN)/python benchmarks/tether_step.py
