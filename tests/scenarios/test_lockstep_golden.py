@@ -78,7 +78,8 @@ def test_seeded_lockstep_run_matches_the_reference_digest(tmp_path) -> None:
     assert result.passed, result.error or result.failure
     got = digest(tmp_path)
     assert got["timeseries_rows"] == expected["timeseries_rows"], got
-    assert got["timeseries_sha256"] == expected["timeseries_sha256"], (tmp_path / "timeseries.csv").read_text()[:400]
+    head = (tmp_path / "timeseries.csv").read_text()[:400]
+    assert got["timeseries_sha256"] == expected["timeseries_sha256"], head
     assert got["ulog_sha256"] == expected["ulog_sha256"]
 
 
