@@ -17,12 +17,20 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot_bridge.hal import Sample
 from autopilot_bridge.topics import GpsSample, ImuSample, TruthSample
+from mavlink_wire import HotEncoder, HotParser
 
 log = logging.getLogger(__name__)
 
 MODE_ARMED = 1 | 128  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_SAFETY_ARMED
 FLAG_LOCKSTEP = 1
 RECV_BYTES = 65536
+# every sensor frame's messages, framed by mavlink_wire (the same bytes and messages as pymavlink's)
+HOT_IN = (
+    mavlink.MAVLink_hil_sensor_message,
+    mavlink.MAVLink_hil_gps_message,
+    mavlink.MAVLink_hil_state_quaternion_message,
+)
+HOT_OUT = (mavlink.MAVLink_hil_actuator_controls_message,)
 
 
 def imu_from_message(m: mavlink.MAVLink_hil_sensor_message) -> ImuSample:
@@ -76,10 +84,16 @@ class HilLink:
     ) -> None:
         self.address = (host, port)
         self._sock: socket.socket | None = None
-        self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        self._mav.robust_parsing = True
+        self._new_mavlink(system_id, component_id)
         self.sensor_count = 0
         self.clock_usec = 0  # time_usec of the last HIL_SENSOR: the autopilot's clock
+
+    def _new_mavlink(self, system_id: int, component_id: int) -> None:
+        """A fresh parser (and sequence numbers) per connection."""
+        self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._mav.robust_parsing = True
+        self._parser = HotParser(self._mav, HOT_IN)
+        self._encoder = HotEncoder(self._mav, HOT_OUT)
 
     @property
     def connected(self) -> bool:
@@ -98,8 +112,7 @@ class HilLink:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setblocking(False)
         self._sock = sock
-        self._mav = mavlink.MAVLink(None, srcSystem=self._mav.srcSystem, srcComponent=self._mav.srcComponent)
-        self._mav.robust_parsing = True
+        self._new_mavlink(self._mav.srcSystem, self._mav.srcComponent)
         log.info("connected to the simulator at %s:%d", *self.address)
         self.write_heartbeat()
         return True
@@ -127,7 +140,7 @@ class HilLink:
             self.close()
             return []
         samples: list[Sample] = []
-        for m in self._mav.parse_buffer(data) or []:
+        for m in self._parser.parse_buffer(data):
             kind = m.get_type()
             if kind == "HIL_SENSOR":
                 if getattr(m, "id", 0) == 0:
@@ -142,10 +155,13 @@ class HilLink:
         return samples
 
     def _send(self, msg) -> None:
+        self._send_bytes(msg.pack(self._mav))
+
+    def _send_bytes(self, data: bytes) -> None:
         if self._sock is None:
             return
         try:
-            self._sock.sendall(msg.pack(self._mav))
+            self._sock.sendall(data)
         except (BlockingIOError, InterruptedError):
             log.warning("simulator link congested: message dropped")
         except OSError as exc:
@@ -158,10 +174,10 @@ class HilLink:
         if armed:
             for i, u in enumerate(commands[:16]):
                 controls[i] = float(min(max(u, 0.0), 1.0))
-        msg = self._mav.hil_actuator_controls_encode(
-            time_usec, controls, MODE_ARMED if armed else 0, FLAG_LOCKSTEP
-        )
-        self._send(msg)
+        self._send_bytes(self._encoder.pack(
+            mavlink.MAVLink_hil_actuator_controls_message,
+            time_usec, controls, MODE_ARMED if armed else 0, FLAG_LOCKSTEP,
+        ))
 
     def write_heartbeat(self) -> None:
         self._send(

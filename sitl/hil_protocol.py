@@ -1,9 +1,11 @@
 """The PX4 simulator protocol, simulator side, as bytes in and bytes out (no sockets here).
 
 Encodes HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, HEARTBEAT and COMMAND_ACK with one reusable
-pymavlink MAVLink 2 object (common dialect), and decodes the autopilot's byte stream with pymavlink's
-parser in robust mode: malformed bytes, bad CRCs, unknown messages and NaN or out-of-range actuator
-values are counted by kind and discarded or clamped, and the parser resynchronises on the next frame.
+pymavlink MAVLink 2 object (common dialect), the three sent every frame through `mavlink_wire`'s
+precompiled packing (the same bytes), and decodes the autopilot's byte stream with pymavlink's
+parser in robust mode (HIL_ACTUATOR_CONTROLS through `mavlink_wire`'s fast path): malformed bytes,
+bad CRCs, unknown messages and NaN or out-of-range actuator values are counted by kind and discarded
+or clamped, and the parser resynchronises on the next frame.
 The socket side is `sitl.hil_link`.
 """
 
@@ -15,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_wire import HotEncoder, HotParser
 
 # HIL_SENSOR fields_updated groups (PX4 takes a group only when all its bits are set).
 FIELDS_ACCEL = 0b111
@@ -86,11 +90,20 @@ def course_over_ground_cdeg(north: float, east: float) -> int:
     return round(math.degrees(math.atan2(east, north)) % 360.0 * 100.0) % 36000
 
 
+# sent every sensor frame (HIL_GPS at the GPS rate): packed without pymavlink's per-message objects
+_HOT_OUT = (
+    mavlink.MAVLink_hil_sensor_message,
+    mavlink.MAVLink_hil_gps_message,
+    mavlink.MAVLink_hil_state_quaternion_message,
+)
+
+
 class HilEncoder:
     """Turns simulator values into MAVLink 2 bytes; one MAVLink object keeps the sequence numbers."""
 
     def __init__(self, system_id: int, component_id: int) -> None:
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._hot = HotEncoder(self._mav, _HOT_OUT)
 
     def hil_sensor(
         self,
@@ -103,8 +116,8 @@ class HilEncoder:
         temperature_c: float,
     ) -> bytes:
         """accel m/s^2 (specific force, FRD), gyro rad/s, mag gauss, pressure hPa, altitude m, degC."""
-        m = self._mav
-        return m.hil_sensor_encode(
+        return self._hot.pack(
+            mavlink.MAVLink_hil_sensor_message,
             time_usec,
             accel[0],
             accel[1],
@@ -121,7 +134,7 @@ class HilEncoder:
             temperature_c,
             FIELDS_ALL_SIMULATED,
             0,
-        ).pack(m)
+        )
 
     def hil_gps(
         self,
@@ -136,13 +149,12 @@ class HilEncoder:
         satellites: int,
     ) -> bytes:
         """A fix in WGS84 (degE7, mm MSL, cm/s, cdeg); without a fix every value is sent as unknown."""
-        m = self._mav
+        pack, gps = self._hot.pack, mavlink.MAVLink_hil_gps_message
         if fix_type < 2:
-            return m.hil_gps_encode(
-                time_usec, fix_type, 0, 0, 0, 65535, 65535, 65535, 0, 0, 0, 65535, 0, 0, 0
-            ).pack(m)
+            return pack(gps, time_usec, fix_type, 0, 0, 0, 65535, 65535, 65535, 0, 0, 0, 65535, 0, 0, 0)
         vn, ve, vd = velocity_ned
-        return m.hil_gps_encode(
+        return pack(
+            gps,
             time_usec,
             fix_type,
             round(latitude_deg * 1e7),
@@ -158,7 +170,7 @@ class HilEncoder:
             satellites,
             0,
             0,
-        ).pack(m)
+        )
 
     def hil_state_quaternion(
         self,
@@ -173,8 +185,8 @@ class HilEncoder:
         specific_force: np.ndarray,
     ) -> bytes:
         """Ground truth: quaternion (w, x, y, z) body FRD to NED, rad/s, degE7, mm, cm/s, milli-g."""
-        m = self._mav
-        return m.hil_state_quaternion_encode(
+        return self._hot.pack(
+            mavlink.MAVLink_hil_state_quaternion_message,
             time_usec,
             [float(q) for q in quaternion],
             body_rates[0],
@@ -191,7 +203,7 @@ class HilEncoder:
             _int16(specific_force[0] / CG * 1000.0),
             _int16(specific_force[1] / CG * 1000.0),
             _int16(specific_force[2] / CG * 1000.0),
-        ).pack(m)
+        )
 
     def heartbeat(self) -> bytes:
         m = self._mav
@@ -216,6 +228,7 @@ class HilDecoder:
         self.system_id = system_id
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
+        self._hot = HotParser(self._parser, (mavlink.MAVLink_hil_actuator_controls_message,))
         self.issues: Counter[str] = Counter()
         self.messages = 0
         self._new: list[tuple[str, str]] = []
@@ -232,7 +245,7 @@ class HilDecoder:
     def feed(self, data: bytes) -> list[object]:
         """Events decoded from `data` (any chunking of the stream; partial frames wait for more bytes)."""
         try:
-            messages = self._parser.parse_buffer(data) or []
+            messages = self._hot.parse_buffer(data)
         except Exception as exc:  # robust mode should not raise; if it does, drop the chunk, not the link
             self._issue(BAD_FRAME, f"parser error: {exc}", len(data))
             return []

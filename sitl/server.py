@@ -340,7 +340,12 @@ class SimulationServer:
     # ================================================================== waiting and pacing
     def _idle(self) -> None:
         """The world stands still: serve connections, commands and a slow status."""
+        phase = self.phase
         self._handle(self.link.poll(_IDLE_POLL_S))
+        if self.phase != phase:
+            # An autopilot connected in this poll: the idle status would go out as a "running" sample
+            # at the current time, before that time's first frame, in some runs and not others.
+            return
         if self.winch_link is not None:
             self.winch_link.serve(self.time_us, self.winch.reading(self.state), idle=True)
         now = time.perf_counter()
