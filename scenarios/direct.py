@@ -98,17 +98,15 @@ class DirectWorld:
 
     def frame(self, commands: np.ndarray, steps: int, dt: float) -> None:
         """`steps` physics steps with the motor commands held (raises SimulationDiverged)."""
-        rotors, state = self.rotors, self.state
-        step = self.model.step if self.winch is None else self.winch.step
-        for _ in range(steps):
-            rotors.step(commands, dt)
-            self.thrust, self.moment = rotors.wrench()
-            try:
-                state = step(state, dt, self.thrust, self.moment)
-            except ValueError as exc:  # the winch reeled the tether in to the drum
-                if self.winch is None:
-                    raise
-                raise SimulationDiverged(str(exc), state.time) from None
+        step = None if self.winch is None else self.winch.step
+        try:
+            state, self.thrust, self.moment = self.model.step_frame(
+                self.state, dt, steps, self.rotors, commands, step
+            )
+        except ValueError as exc:  # the winch reeled the tether in to the drum
+            if self.winch is None:
+                raise
+            raise SimulationDiverged(str(exc), self.state.time) from None
         self.state = state
         if self.winch is not None:
             self.model = self.winch.model_of(state)

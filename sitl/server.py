@@ -551,14 +551,10 @@ class SimulationServer:
         """
         state = self.state
         velocity_before = state.velocity.copy()
-        rotors = self.rotors
-        step = self.model.step if self.winch is None else self.winch.step  # the winch steps the tether
+        step = None if self.winch is None else self.winch.step  # the winch steps the tether
         dt = self.dt if (frame_us, steps) == (self.frame_us, self.steps) else frame_us * 1e-6 / steps
         try:
-            for _ in range(steps):
-                rotors.step(u, dt)
-                thrust, moment = rotors.wrench()
-                state = step(state, dt, thrust, moment)
+            state, thrust, moment = self.model.step_frame(state, dt, steps, self.rotors, u, step)
         except SimulationDiverged as exc:
             self._diverge(exc)
             return None

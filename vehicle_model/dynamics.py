@@ -16,6 +16,7 @@ from numba import njit
 
 from vehicle_model import forces as F
 from vehicle_model.joints import geometric_joint_moments, paper_joint_moments
+from vehicle_model.rotors import lagged_speeds, rotor_wrench
 
 OK = 0
 NONFINITE_VEHICLE = 1
@@ -346,6 +347,28 @@ def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gea
     """
     return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, False, 0.0, 0.0,
                 0.0, 0.0, np.zeros(5), False, np.zeros((3, 6)))
+
+
+@njit(cache=True)
+def rk4_frame(y0, dt, commands, speeds, alpha, alpha_down, max_thrust, health, allocation, winds, links,
+              node_mass, scal, J, J_inv, gear):
+    """A sensor frame in one call: for each row of `winds` (one per step), the rotor lag one step on
+    toward `commands`, their wrench, then rk4_step with it; the same arithmetic as the loop of
+    Rotors.step, Rotors.wrench and rk4_step it replaces, without a Python round trip per step.
+
+    Returns (state, speeds, wrench, status, index, steps taken); the state and speeds are those of the
+    last step taken (a status other than OK stops the frame there).
+    """
+    y = y0
+    w = np.zeros(4)
+    for k in range(winds.shape[0]):
+        speeds = lagged_speeds(commands, speeds, alpha, alpha_down)
+        w = rotor_wrench(speeds, max_thrust, health, allocation)
+        y, status, index = _rk4(y, dt, w[0], w[1:4].copy(), winds[k], links, node_mass, scal, J, J_inv,
+                                gear, False, 0.0, 0.0, 0.0, 0.0, np.zeros(5), False, np.zeros((3, 6)))
+        if status != OK:
+            return y, speeds, w, status, index, k + 1
+    return y, speeds, w, OK, -1, winds.shape[0]
 
 
 @njit(cache=True)

@@ -2,8 +2,8 @@
 
 numba keys a cached function on its own source file only, but the RK4 kernel in dynamics.py compiles
 in the force and joint functions of forces.py and joints.py: edit one of those and numba would go on
-loading the old machine code. Before the kernels are imported we hash the three sources and drop
-the cache when the hash changed.
+loading the old machine code. Before the kernels are imported we hash their sources (rotors.py too:
+the frame step compiles the rotor model in) and drop the cache when the hash changed.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import hashlib
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent
-_KERNEL_SOURCES = ("dynamics.py", "forces.py", "joints.py")
+_KERNEL_SOURCES = ("dynamics.py", "forces.py", "joints.py", "rotors.py")
 
 
 def sources_digest() -> str:

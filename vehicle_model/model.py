@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -11,6 +12,7 @@ from vehicle_model import forces as F
 from vehicle_model.base_motion import anchor_track
 from vehicle_model.joints import geometric_joint_energy, paper_joint_energy
 from vehicle_model.params import Environment, TetherParams, VehicleParams
+from vehicle_model.rotors import Rotors
 from vehicle_model.state import State
 
 _STATUS_TEXT = {
@@ -146,6 +148,46 @@ class TetheredMulticopter:
         if status != dynamics.OK:
             raise diverged(status, index, time)
         return State.from_flat(y, self.links, time)
+
+    def step_frame(self, s: State, dt: float, steps: int, rotors: Rotors, commands: np.ndarray,
+                   step: Callable[[State, float, float, np.ndarray], State] | None = None,
+                   ) -> tuple[State, float, np.ndarray]:
+        """`steps` RK4 steps of dt, each after one step of the rotors' lag toward `commands` (held): one
+        sensor frame of the physics server, or of a direct run. Returns the new state and the last
+        step's thrust and moment; `rotors.speeds` ends where the last step taken left them.
+
+        A fixed anchor takes one compiled call for the whole frame (dynamics.rk4_frame: the same
+        arithmetic as the loop); a moving base, a reeling state or another `step` (the winch's) loop in
+        Python. Raises SimulationDiverged as step does.
+        """
+        if step is not None or self.tether.moving_base or s.reeling:
+            step = self.step if step is None else step
+            thrust, moment = 0.0, np.zeros(3)
+            for _ in range(steps):
+                rotors.step(commands, dt)
+                thrust, moment = rotors.wrench()
+                s = step(s, dt, thrust, moment)
+            return s, thrust, moment
+        commands = np.asarray(commands, dtype=float)
+        if not (math.isfinite(dt) and dt > 0.0 and steps >= 1 and commands.shape == rotors.speeds.shape):
+            raise ValueError(f"step_frame needs a finite dt > 0, steps >= 1 and one command per rotor; got "
+                             f"dt={dt!r}, steps={steps!r}, commands={commands!r}")
+        if s.links != self.links:
+            raise ValueError(f"state has {s.links} links, the model {self.links}")
+        dt = float(dt)
+        times = [s.time]
+        for _ in range(steps):
+            times.append(times[-1] + dt)  # as step advances time, one addition per step
+        winds = np.array([self.wind_at(t + 0.5 * dt) for t in times[:-1]])
+        alpha, alpha_down = rotors.lag(dt)
+        max_thrust, health, allocation = rotors.kernel_arguments()
+        y, speeds, w, status, index, taken = dynamics.rk4_frame(
+            s.flat, dt, commands, rotors.speeds, alpha, alpha_down, max_thrust, health, allocation, winds,
+            self._links, self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
+        rotors.speeds = speeds
+        if status != dynamics.OK:
+            raise diverged(status, index, times[taken])
+        return State.from_flat(y, self.links, times[-1]), float(w[0]), w[1:4].copy()
 
     def accelerations(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
                       reel_acceleration: float = 0.0, density: float = 0.0,

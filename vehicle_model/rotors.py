@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 CCW = 1.0  # spin direction seen from above; its reaction torque on the body is +z (FRD)
 CW = -1.0
@@ -124,23 +125,22 @@ class Rotors:
     def health(self) -> np.ndarray:
         return self._health.copy()
 
-    def step(self, commands: np.ndarray, dt: float) -> None:
-        """Advance the rotor speeds by dt toward the commands (exact first-order lag).
-
-        Commands outside 0..1 saturate; NaN is treated as 0 (a stopped motor).
-        """
-        # fmax ignores NaN (fmax(nan, 0) = 0): two ufuncs instead of nan_to_num + clip, on the hot path.
-        u = np.minimum(np.fmax(np.asarray(commands, dtype=float), 0.0), 1.0)
+    def lag(self, dt: float) -> tuple[float, float]:
+        """The lag's per-step gains (spinning up, slowing down; NaN: the same) for steps of dt."""
         if dt != self._lag_dt:
             self._lag_dt = dt
             self._lag_alpha = 1.0 - math.exp(-dt / self.params.time_constant)
             down = self.params.time_constant_down
             self._lag_alpha_down = None if down is None else 1.0 - math.exp(-dt / down)
-        change = u - self.speeds
-        if self._lag_alpha_down is None:
-            self.speeds = self.speeds + self._lag_alpha * change
-        else:
-            self.speeds = self.speeds + np.where(change > 0.0, self._lag_alpha, self._lag_alpha_down) * change
+        return self._lag_alpha, math.nan if self._lag_alpha_down is None else self._lag_alpha_down
+
+    def step(self, commands: np.ndarray, dt: float) -> None:
+        """Advance the rotor speeds by dt toward the commands (exact first-order lag).
+
+        Commands outside 0..1 saturate; NaN is treated as 0 (a stopped motor).
+        """
+        alpha, alpha_down = self.lag(dt)
+        self.speeds = lagged_speeds(np.asarray(commands, dtype=float), self.speeds, alpha, alpha_down)
 
     def thrusts(self) -> np.ndarray:
         """Per-motor thrust (N)."""
@@ -148,8 +148,38 @@ class Rotors:
 
     def wrench(self) -> tuple[float, np.ndarray]:
         """Total thrust f (N) and body moment M (N m, FRD) from the current rotor speeds."""
-        w = self._allocation @ self.thrusts()
+        w = rotor_wrench(self.speeds, self.params.max_thrust, self._health, self._allocation)
         return float(w[0]), w[1:4].copy()
+
+    def kernel_arguments(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """(max thrust, health, allocation matrix): what the compiled frame step needs besides speeds."""
+        return self.params.max_thrust, self._health, self._allocation
+
+
+# The rotor model as compiled functions: Rotors calls them, and so does the frame step that runs a
+# sensor frame's RK4 steps in one call (vehicle_model.dynamics.rk4_frame), so the two cannot differ.
+@njit(cache=True)
+def lagged_speeds(commands, speeds, alpha, alpha_down):
+    """New rotor speeds one step of the lag on: u = clip(command, 0, 1) (NaN: 0), s + a (u - s), with
+    `alpha_down` (NaN: alpha) when slowing down."""
+    out = np.empty(speeds.shape[0])
+    for i in range(speeds.shape[0]):
+        u = commands[i]
+        u = u if u > 0.0 else 0.0  # NaN is not > 0: a stopped motor
+        u = u if u < 1.0 else 1.0
+        change = u - speeds[i]
+        gain = alpha if (change > 0.0 or alpha_down != alpha_down) else alpha_down
+        out[i] = speeds[i] + gain * change
+    return out
+
+
+@njit(cache=True)
+def rotor_wrench(speeds, max_thrust, health, allocation):
+    """[f, Mx, My, Mz] from the rotor speeds: allocation @ (max_thrust health speed^2)."""
+    thrusts = np.empty(speeds.shape[0])
+    for i in range(speeds.shape[0]):
+        thrusts[i] = max_thrust * health[i] * (speeds[i] * speeds[i])
+    return np.dot(allocation, thrusts)  # BLAS gemv, as numpy's @ (the same sums, bit for bit)
 
 
 def commands_for_thrusts(thrusts: np.ndarray, max_thrust: float) -> np.ndarray:
