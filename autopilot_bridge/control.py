@@ -177,12 +177,20 @@ def attitude_moment(
     e_R = 0.5 * vee(R_sp.T @ R - R.T @ R_sp)
     rate_sp = -g.att_p * e_R
     rate_sp[2] += yaw_rate_ff
-    rate_sp = np.clip(rate_sp, -g.rate_max, g.rate_max)
+    rate_sp = np.array([clip(r, -m, m) for r, m in zip(rate_sp.tolist(), g.rate_max.tolist(), strict=True)])
     J = g.inertia
     return J * (g.rate_p * (rate_sp - rates)) + cross(rates, J * rates)
 
 
-def _fit_scale(base: np.ndarray, delta: np.ndarray, upper: float) -> float:
+def clip(x: float, lo: float, hi: float) -> float:
+    """np.clip of one float, exactly (NaN stays NaN; a value equal to a bound, a signed zero too, is kept),
+    without numpy's per-call cost: the control loop clips a handful of scalars every sensor step."""
+    if x < lo:  # NaN compares false both times and passes through, as in numpy
+        return lo
+    return hi if x > hi else x
+
+
+def _fit_scale(base: list[float], delta: list[float], upper: float) -> float:
     """Largest s in [0, 1] with 0 <= base + s delta <= upper for every motor."""
     s = 1.0
     for b, d in zip(base, delta, strict=True):
@@ -194,18 +202,24 @@ def _fit_scale(base: np.ndarray, delta: np.ndarray, upper: float) -> float:
 
 
 def mix(collective: float, moment: np.ndarray, g: Gains) -> tuple[np.ndarray, bool]:
-    """Motor commands (0..1) for a collective thrust (N) and body moment; True if anything was cut."""
+    """Motor commands (0..1) for a collective thrust (N) and body moment; True if anything was cut.
+
+    Four motors' worth of element-wise arithmetic, so it runs on Python floats (the same IEEE
+    operations, one by one, as numpy's) instead of paying numpy's call overhead a dozen times a step.
+    """
     tmax = g.motor_thrust_max
-    inverse = g.allocation_inverse
-    base = np.clip(inverse[:, 0] * collective, 0.0, tmax)
-    roll_pitch = inverse[:, 1] * moment[0] + inverse[:, 2] * moment[1]
+    m0, m1, m2 = float(moment[0]), float(moment[1]), float(moment[2])
+    base, roll_pitch, yaw = [], [], []
+    for a0, a1, a2, a3 in g.allocation_inverse.tolist():
+        base.append(clip(a0 * collective, 0.0, tmax))
+        roll_pitch.append(a1 * m0 + a2 * m1)
+        yaw.append(a3 * m2)
     s_rp = _fit_scale(base, roll_pitch, tmax)
-    thrusts = base + s_rp * roll_pitch
-    yaw = inverse[:, 3] * moment[2]
+    thrusts = [b + s_rp * rp for b, rp in zip(base, roll_pitch, strict=True)]
     s_y = _fit_scale(thrusts, yaw, tmax)
-    thrusts = np.clip(thrusts + s_y * yaw, 0.0, tmax)
+    thrusts = [clip(t + s_y * y, 0.0, tmax) for t, y in zip(thrusts, yaw, strict=True)]
     saturated = s_rp < 1.0 or s_y < 1.0 or collective > 4.0 * tmax or collective < 0.0
-    return np.sqrt(thrusts / tmax), saturated
+    return np.array([math.sqrt(t / tmax) for t in thrusts]), saturated
 
 
 @dataclass(frozen=True)

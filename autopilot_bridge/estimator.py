@@ -112,7 +112,7 @@ class AttitudeFilter:
             self.settled_time = 0.0
         if self.settled_time >= ATTITUDE_SETTLE_S:
             self.converged = True
-        if self.disagreement_time >= DIVERGED_TIME_S or not np.all(np.isfinite(self.R)):
+        if self.disagreement_time >= DIVERGED_TIME_S or not np.isfinite(self.R).all():
             self.converged = False
         return rates
 
@@ -360,7 +360,7 @@ class Estimator:
             and (e.time_usec - self.last_gps_usec) * 1e-6 <= self.params["EST_GPS_TIMEOUT"]
         )
         variance_ok = pos.P[0, 0, 0] + pos.P[1, 0, 0] < POSITION_VARIANCE_OK
-        finite = bool(np.all(np.isfinite(pos.x)))
+        finite = bool(np.isfinite(pos.x).all())  # the method: np.all adds a wrapper
         e.position_valid = pos.initialised and fresh and variance_ok and finite and e.attitude_valid
 
     def _apply_truth(self, truth: TruthSample) -> None:

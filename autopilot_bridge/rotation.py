@@ -29,13 +29,16 @@ def vee(S: np.ndarray) -> np.ndarray:
     return np.array([S[2, 1], S[0, 2], S[1, 0]])
 
 
+_IDENTITY = np.eye(3)  # read only: every use below makes a new array
+
+
 def exp_so3(w: np.ndarray) -> np.ndarray:
     """Rotation by the rotation vector w (Rodrigues)."""
     angle = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     K = hat(w)
     if angle < 1e-9:
-        return np.eye(3) + K
-    return np.eye(3) + (math.sin(angle) / angle) * K + ((1.0 - math.cos(angle)) / angle**2) * (K @ K)
+        return _IDENTITY + K
+    return _IDENTITY + (math.sin(angle) / angle) * K + ((1.0 - math.cos(angle)) / angle**2) * (K @ K)
 
 
 def orthonormalize(R: np.ndarray) -> np.ndarray:

@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from autopilot_bridge.control import clip
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.topics import TetherEstimate
 
@@ -43,7 +44,8 @@ class TetherObserver:
         p = self.params
         tau = p["MOT_TIME_CONST"]
         alpha = 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau)
-        self.motor_speeds += alpha * (np.clip(motor_commands, 0.0, 1.0) - self.motor_speeds)
+        commands = np.array([clip(u, 0.0, 1.0) for u in motor_commands.tolist()])  # np.clip, cheaper at 4
+        self.motor_speeds += alpha * (commands - self.motor_speeds)
         thrust = self.delivered_thrust()
         force_body = p["VEH_MASS"] * specific_force + np.array([0.0, 0.0, thrust])
         force_ned = R @ force_body

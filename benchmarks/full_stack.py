@@ -11,7 +11,9 @@ wall time, with the machine's load average printed beside it (the machine is sha
 
 `--py-spy DIR` samples every child process with py-spy (`--format raw`, collapsed stacks) for the
 measured span and prints, per process, the functions with the most samples (self and total); the
-raw files stay in DIR. `--speed 1 --config examples/winch.toml --links 200` measures a 100 m tether
+raw files stay in DIR. py-spy counts a thread blocked in a system call or waiting for a core as
+busy; `--gil` samples only the thread holding the GIL, which is closer to where Python spends CPU.
+`--speed 1 --config examples/winch.toml --links 200` measures a 100 m tether
 at real time. `--strict` exits 1 when the floor fails: 10x for --speed 0, 0.98 of --speed otherwise.
 """
 
@@ -92,13 +94,16 @@ def process_name(pid: int) -> str:
     return str(pid)
 
 
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process, all its threads (from /proc; 0 once it is gone)."""
+def cpu_times(pid: int) -> tuple[float, float]:
+    """(user, system) CPU seconds of a process, all its threads (from /proc; 0 once it is gone).
+
+    Kept apart because the system share is what the round trip's system calls cost."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
     except OSError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return 0.0, 0.0
+    tick = os.sysconf("SC_CLK_TCK")
+    return int(fields[11]) / tick, int(fields[12]) / tick
 
 
 def summarise_raw(path: Path, top: int) -> list[str]:
@@ -133,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--links", type=int, help="override tether.links in the configuration")
     ap.add_argument("--settle", type=float, default=3.0, help="wall seconds after take-off before measuring")
     ap.add_argument("--py-spy", type=Path, dest="py_spy", help="profile every child into this directory")
+    ap.add_argument("--gil", action="store_true",
+                    help="with --py-spy, sample only the thread holding the GIL (Python's CPU, not waits)")
     ap.add_argument("--top", type=int, default=25, help="functions listed per process with --py-spy")
     ap.add_argument("--json", type=Path, help="also write the figures here")
     ap.add_argument("--strict", action="store_true", help="exit 1 unless the floor holds")
@@ -163,11 +170,12 @@ def main(argv: list[str] | None = None) -> int:
                 out = args.py_spy / f"{name}.raw"
                 spies.append((name, subprocess.Popen(
                     [spy, "record", "--pid", str(pid), "--format", "raw", "--rate", "250", "--nonblocking",
-                     "--duration", str(math.ceil(args.seconds)), "--output", str(out)],
+                     "--duration", str(math.ceil(args.seconds)), "--output", str(out)]
+                    + (["--gil"] if args.gil else []),
                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL), out))
         windows: list[float] = []
         pids = {process_name(pid): pid for pid in children(up.pid)}
-        cpu_start = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        cpu_start = {name: cpu_times(pid) for name, pid in pids.items()}
         first = gcs.recv(("ATTITUDE",), timeout=10.0)
         assert first is not None, "no ATTITUDE from the autopilot"
         mark_wall, mark_sim = time.monotonic(), first.time_boot_ms * 1e-3
@@ -183,8 +191,9 @@ def main(argv: list[str] | None = None) -> int:
                 mark_wall, mark_sim = now, sim
         overall = (mark_sim - start_sim) / (mark_wall - start_wall)
         frames = (mark_sim - start_sim) * FRAME_HZ
-        cpu_per_frame_us = {name: 1e6 * (cpu_seconds(pid) - cpu_start[name]) / frames
-                            for name, pid in pids.items()}
+        cpu_end = {name: cpu_times(pid) for name, pid in pids.items()}
+        system_per_frame_us = {name: 1e6 * (cpu_end[name][1] - cpu_start[name][1]) / frames for name in pids}
+        cpu_per_frame_us = {name: 1e6 * (sum(cpu_end[name]) - sum(cpu_start[name])) / frames for name in pids}
         altitude = gcs.position().relative_alt * 1e-3
     finally:
         gcs.close()
@@ -214,6 +223,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{1e6 / FRAME_HZ / max(1e-9, sum(cpu_per_frame_us.values())) * (os.cpu_count() or 1):.1f}x on "
         f"{os.cpu_count()} CPUs (serial round trip: "
         f"{1e6 / FRAME_HZ / max(1e-9, sum(cpu_per_frame_us.values())):.1f}x)")
+    print("  of which system (kernel: system calls, loopback): " + ", ".join(
+        f"{name} {us:.0f} us" for name, us in system_per_frame_us.items()))
     print(f"  floor {floor:g}x: {'PASS' if passed else 'FAIL'}")
     for name, _, out in spies:
         print(f"py-spy, {name} ({out}):")
@@ -222,6 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps({
             "speed": args.speed, "links": args.links, "config": str(args.config) if args.config else None,
             "windows": windows, "median": median, "cpu_per_frame_us": cpu_per_frame_us,
+            "system_per_frame_us": system_per_frame_us,
             "overall": overall, "floor": floor, "passed": passed,
             "load_before": load_before, "load_after": load_after}, indent=2))
     if not args.keep:

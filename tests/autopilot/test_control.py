@@ -151,3 +151,47 @@ def test_feedforward_choice():
     np.testing.assert_allclose(control.feedforward_force(t, True, True), [0.3, -0.1, 1.5])
     np.testing.assert_allclose(control.feedforward_force(t, True, False), [0.0, 0.0, 1.4])
     np.testing.assert_allclose(control.feedforward_force(t, False, False), [0.0, 0.0, 0.0])
+
+
+EDGES = [math.nan, -math.inf, -2.0, -1.0, -0.0, 0.0, 1e-300, 0.5, 1.0, 2.0, math.inf]
+
+
+@pytest.mark.parametrize("lo, hi", [(0.0, 1.0), (-1.0, 1.0), (-0.0, 0.5), (-1.0, -0.0), (-1.0, 0.0)])
+def test_scalar_clip_is_numpys_clip_bit_for_bit(lo, hi):
+    for x in EDGES:
+        ours, theirs = control.clip(x, lo, hi), float(np.clip(np.array([x]), lo, hi)[0])
+        assert np.array([ours]).tobytes() == np.array([theirs]).tobytes(), (x, lo, hi)
+
+
+def _numpy_mix(collective, moment, g):
+    """The mixer as it was written with numpy arrays, before it moved to Python floats."""
+    tmax, inverse = g.motor_thrust_max, g.allocation_inverse
+
+    def fit(base, delta):
+        s = 1.0
+        for b, d in zip(base, delta, strict=True):
+            if d > 1e-12:
+                s = min(s, (tmax - b) / d)
+            elif d < -1e-12:
+                s = min(s, -b / d)
+        return max(0.0, s)
+
+    base = np.clip(inverse[:, 0] * collective, 0.0, tmax)
+    roll_pitch = inverse[:, 1] * moment[0] + inverse[:, 2] * moment[1]
+    s_rp = fit(base, roll_pitch)
+    thrusts = base + s_rp * roll_pitch
+    yaw = inverse[:, 3] * moment[2]
+    s_y = fit(thrusts, yaw)
+    thrusts = np.clip(thrusts + s_y * yaw, 0.0, tmax)
+    return np.sqrt(thrusts / tmax), s_rp < 1.0 or s_y < 1.0 or collective > 4.0 * tmax or collective < 0.0
+
+
+def test_mixer_gives_the_numpy_formulas_results_bit_for_bit(gains):
+    """Saturating and not, both signs: the same commands to the last bit as the numpy version."""
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        collective = float(rng.uniform(-5.0, 60.0))
+        moment = rng.normal(0.0, 2.0, 3) * rng.choice([0.01, 1.0, 10.0])
+        u, saturated = control.mix(collective, moment, gains)
+        u_ref, saturated_ref = _numpy_mix(collective, moment, gains)
+        assert u.tobytes() == u_ref.tobytes() and saturated == saturated_ref, (collective, moment)
