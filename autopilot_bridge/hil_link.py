@@ -171,9 +171,9 @@ class HilLink:
 
     def write_motors(self, time_usec: int, commands: np.ndarray, armed: bool) -> None:
         controls = [0.0] * 16
-        if armed:
-            for i, u in enumerate(commands[:16]):
-                controls[i] = float(min(max(u, 0.0), 1.0))
+        if armed:  # on floats, not numpy scalars: the same min/max, a fraction of the cost
+            for i, u in enumerate(np.asarray(commands, dtype=float)[:16].tolist()):
+                controls[i] = min(max(u, 0.0), 1.0)
         self._send_bytes(self._encoder.pack(
             mavlink.MAVLink_hil_actuator_controls_message,
             time_usec, controls, MODE_ARMED if armed else 0, FLAG_LOCKSTEP,

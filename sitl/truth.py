@@ -104,7 +104,7 @@ def state_payload(
     nodes = model.node_positions(s)
     if model.links:
         tension_vehicle = model.tether_force(s, snap.thrust, snap.moment)
-        on_last_node = model.anchor_force(s)
+        on_last_node = model.anchor_force(s, nodes)
         link_angles = model.link_angles(s).tolist()
     else:
         tension_vehicle = np.zeros(3)

@@ -224,12 +224,16 @@ class TetheredMulticopter:
         """Axial tension t_i in every link (N); negative means the rod is in compression."""
         return self.accelerations(s, thrust, moment)["tensions"]
 
-    def anchor_force(self, s: State) -> np.ndarray:
-        """Force the anchor segment exerts on the last node (N, NED); zeros when free or slack."""
+    def anchor_force(self, s: State, positions: np.ndarray | None = None) -> np.ndarray:
+        """Force the anchor segment exerts on the last node (N, NED); zeros when free or slack.
+
+        `positions`: node_positions(s), when the caller has it already (the truth payload does).
+        """
         out = np.zeros((self.links + 1, 3))
         if self.tether.anchor is None or self.links == 0:
             return np.zeros(3)
-        F.anchor_force(self.node_positions(s), self.node_velocities(s), self.scalars_at(s.time), out)
+        positions = self.node_positions(s) if positions is None else positions
+        F.anchor_force(positions, self.node_velocities(s), self.scalars_at(s.time), out)
         return out[-1].copy()
 
     def base_power(self, s: State) -> float:
@@ -247,7 +251,13 @@ class TetheredMulticopter:
 
     def node_velocities(self, s: State) -> np.ndarray:
         """(n+1, 3) NED velocities, row 0 the vehicle (m/s)."""
-        rel = np.cross(s.link_rates, s.link_directions) * self.tether.link_length[:, None]
+        w, q = s.link_rates, s.link_directions
+        # w x q by columns: np.cross's own products and differences, without its Python set-up
+        rel = np.empty_like(q)
+        rel[:, 0] = w[:, 1] * q[:, 2] - w[:, 2] * q[:, 1]
+        rel[:, 1] = w[:, 2] * q[:, 0] - w[:, 0] * q[:, 2]
+        rel[:, 2] = w[:, 0] * q[:, 1] - w[:, 1] * q[:, 0]
+        rel *= self.tether.link_length[:, None]
         if s.reeling:  # the last link lengthens at the payout rate
             rel[-1] += s.reel_rate * s.link_directions[-1]
         return np.vstack([s.velocity, s.velocity + np.cumsum(rel, axis=0)])
@@ -304,3 +314,4 @@ def rotation_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
         [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
         [-sp, sr * cp, cr * cp],
     ])
+
