@@ -187,14 +187,32 @@ def _worker_init() -> None:
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
 
 
+def warm_up() -> None:
+    """Import the runner and load the compiled kernels (about a second of a run's start-up otherwise)."""
+    from scenarios import runner  # noqa: F401
+    from vehicle_model.model import load_kernels
+
+    load_kernels()
+
+
+def _spawned_worker_init() -> None:
+    _worker_init()
+    warm_up()
+
+
 def _local(jobs: list[Job], workers: int) -> Iterable[dict[str, Any]]:
     if workers == 1:
         for job in jobs:
             yield run_job(job)
         return
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-    pool = multiprocessing.get_context(method).Pool(
-        processes=workers, initializer=_worker_init, maxtasksperchild=None
+    # Workers live for the whole sweep and start warm: forked ones inherit the kernels this process
+    # loads once here (instead of each loading them itself, competing for the same cores); spawned
+    # ones load them in their initializer, before their first run.
+    fork = "fork" in multiprocessing.get_all_start_methods()
+    if fork:
+        warm_up()
+    pool = multiprocessing.get_context("fork" if fork else "spawn").Pool(
+        processes=workers, initializer=_worker_init if fork else _spawned_worker_init, maxtasksperchild=None
     )
     try:
         yield from pool.imap_unordered(run_job, jobs)

@@ -315,3 +315,20 @@ def rotation_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
         [-sp, sr * cp, cr * cp],
     ])
 
+
+def load_kernels() -> None:
+    """Load the compiled kernels a run of a fixed-anchor model calls (one step, one frame, the forces the
+    truth reports) into this process, from numba's cache or by compiling them.
+
+    The first call of each kernel in a process costs about a second in all; a process that forks
+    workers calls this first, so that its workers start with the kernels loaded (and share them).
+    """
+    from vehicle_model.initial import hanging  # it imports this module
+    from vehicle_model.rotors import quad_x
+
+    model = TetheredMulticopter(VehicleParams(), TetherParams(links=2), Environment())
+    s = hanging(model, np.array([0.0, 0.0, -5.0]))
+    s = model.step(s, 1e-3, 1.0, np.zeros(3))
+    s, thrust, moment = model.step_frame(s, 1e-3, 2, Rotors(quad_x()), np.zeros(4))
+    model.tether_force(s, thrust, moment)
+    model.anchor_force(s)

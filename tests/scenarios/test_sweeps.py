@@ -4,6 +4,7 @@ plots over the grid, local worker processes or a Dask cluster, and a bad value r
 from __future__ import annotations
 
 import csv
+import json
 import signal
 import subprocess
 import sys
@@ -150,3 +151,50 @@ def test_sweep_runs_on_a_dask_cluster(tmp_path: Path) -> None:
     rows = _rows(tmp_path / "results.csv")
     assert len(rows) == 2 and outcome.all_passed
     assert {float(r["tether.stiffness"]) for r in rows} == {0.0, 0.2}
+
+
+def _volatile_free(rows: list[dict]) -> list[dict]:
+    return sorted(({k: v for k, v in r.items() if k not in ("wall_time_s", "out_dir")} for r in rows),
+                  key=lambda r: int(r["run"]))
+
+
+def test_warm_workers_give_the_rows_of_a_serial_sweep(tmp_path: Path) -> None:
+    """Workers forked after the warm-up (kernels loaded in the parent) compute what one process does."""
+    scenario = Scenario.from_dict(SHORT_HOVER)
+    grid = parse_settings(["tether.stiffness=0,0.1,0.2"])
+    run_sweep(scenario, grid, tmp_path / "serial", workers=1, progress=False)
+    run_sweep(scenario, grid, tmp_path / "pool", workers=2, progress=False)
+    serial, pool = _rows(tmp_path / "serial" / "results.csv"), _rows(tmp_path / "pool" / "results.csv")
+    assert len(serial) == 3 and _volatile_free(pool) == _volatile_free(serial)
+
+
+WARM_UP_CHECK = """
+import json, sys
+from scenarios import Scenario
+from scenarios.runner import run
+from scenarios.sweep import warm_up
+from vehicle_model import dynamics, forces, joints, rotors
+
+def loaded():
+    out = {}
+    for module in (dynamics, forces, joints, rotors):
+        for name, obj in vars(module).items():
+            if hasattr(obj, "signatures") and hasattr(obj, "py_func"):
+                out[f"{module.__name__}.{name}"] = [str(s) for s in obj.signatures]
+    return out
+
+warm_up()
+before = loaded()
+run(Scenario.from_dict(json.loads(sys.argv[1])), sys.argv[2], progress=False, plots=False)
+after = loaded()
+print(json.dumps({k: v for k, v in after.items() if v != before.get(k)}))
+"""
+
+
+def test_the_warm_up_loads_every_kernel_a_direct_run_calls(tmp_path: Path) -> None:
+    """In a fresh process (so that no other test has loaded them), a direct run after warm_up() loads
+    no further compiled kernel: a forked worker starts with all it needs."""
+    argv = [sys.executable, "-c", WARM_UP_CHECK, json.dumps(SHORT_HOVER), str(tmp_path / "run")]
+    done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads(done.stdout.strip().splitlines()[-1]) == {}
