@@ -106,6 +106,19 @@ def cpu_times(pid: int) -> tuple[float, float]:
     return int(fields[11]) / tick, int(fields[12]) / tick
 
 
+def thread_ticks(pid: int) -> dict[str, int]:
+    """CPU clock ticks (user + system) per thread name of a process, threads of one name added up."""
+    out: collections.Counter[str] = collections.Counter()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            text = (task / "stat").read_text()
+        except OSError:
+            continue
+        fields = text.rpartition(")")[2].split()
+        out[text[text.index("(") + 1:text.rindex(")")]] += int(fields[11]) + int(fields[12])
+    return dict(out)
+
+
 def summarise_raw(path: Path, top: int) -> list[str]:
     """The functions with the most samples in a py-spy raw (collapsed) file: self and total shares."""
     own: collections.Counter[str] = collections.Counter()
@@ -176,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         windows: list[float] = []
         pids = {process_name(pid): pid for pid in children(up.pid)}
         cpu_start = {name: cpu_times(pid) for name, pid in pids.items()}
+        threads_start = {name: thread_ticks(pid) for name, pid in pids.items()}
         first = gcs.recv(("ATTITUDE",), timeout=10.0)
         assert first is not None, "no ATTITUDE from the autopilot"
         mark_wall, mark_sim = time.monotonic(), first.time_boot_ms * 1e-3
@@ -192,6 +206,10 @@ def main(argv: list[str] | None = None) -> int:
         overall = (mark_sim - start_sim) / (mark_wall - start_wall)
         frames = (mark_sim - start_sim) * FRAME_HZ
         cpu_end = {name: cpu_times(pid) for name, pid in pids.items()}
+        tick_us = 1e6 / os.sysconf("SC_CLK_TCK")
+        threads_per_frame_us = {
+            name: {thread: (ticks - threads_start[name].get(thread, 0)) * tick_us / frames
+                   for thread, ticks in thread_ticks(pid).items()} for name, pid in pids.items()}
         system_per_frame_us = {name: 1e6 * (cpu_end[name][1] - cpu_start[name][1]) / frames for name in pids}
         cpu_per_frame_us = {name: 1e6 * (sum(cpu_end[name]) - sum(cpu_start[name])) / frames for name in pids}
         altitude = gcs.position().relative_alt * 1e-3
@@ -225,6 +243,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{1e6 / FRAME_HZ / max(1e-9, sum(cpu_per_frame_us.values())):.1f}x)")
     print("  of which system (kernel: system calls, loopback): " + ", ".join(
         f"{name} {us:.0f} us" for name, us in system_per_frame_us.items()))
+    for name, per_thread in threads_per_frame_us.items():
+        busiest = sorted(per_thread.items(), key=lambda item: -item[1])[:4]
+        print(f"  {name} by thread: " + ", ".join(f"{thread} {us:.0f} us" for thread, us in busiest))
     print(f"  floor {floor:g}x: {'PASS' if passed else 'FAIL'}")
     for name, _, out in spies:
         print(f"py-spy, {name} ({out}):")

@@ -215,12 +215,33 @@ def _local(jobs: list[Job], workers: int) -> Iterable[dict[str, Any]]:
         processes=workers, initializer=_worker_init if fork else _spawned_worker_init, maxtasksperchild=None
     )
     try:
-        yield from pool.imap_unordered(run_job, jobs)
+        results = pool.imap_unordered(run_job, jobs)
+        # matplotlib for the sweep's figures, imported while the workers run rather than after them
+        from scenarios import plots  # noqa: F401
+
+        yield from results
         pool.close()
         pool.join()
     finally:
         pool.terminate()  # after Ctrl-C: stop the runs in flight (their rows are not written)
         pool.join()
+
+
+def _one_figure(task: tuple[list[str], list[dict], str, Path]) -> list[Path]:
+    from scenarios import plots
+
+    parameters, rows, metric, out = task
+    return plots.sweep_figures(parameters, rows, [metric], out)
+
+
+def _figures_in_parallel(parameters: list[str], rows: list[dict], metrics: list[str], out: Path,
+                         workers: int) -> list[Path]:
+    """sweep_figures, one metric per task on forked processes (a few seconds of matplotlib that would
+    otherwise run alone after the last run); the same files, in the same order."""
+    context = multiprocessing.get_context("fork")
+    with context.Pool(processes=min(workers, max(1, len(metrics))), initializer=_worker_init) as pool:
+        per_metric = pool.map(_one_figure, [(parameters, rows, metric, out) for metric in metrics])
+    return [path for paths in per_metric for path in paths]
 
 
 def _dask(jobs: list[Job], address: str) -> Iterable[dict[str, Any]]:
@@ -304,9 +325,11 @@ def run_sweep(
         from scenarios import plots as figures
 
         metrics = [*judge.criterion_names(scenario.criteria), *PLOTTED_METRICS]
-        outcome.figures = figures.sweep_figures(
-            parameters, sorted(outcome.rows, key=lambda r: r["run"]), metrics, out
-        )
+        ordered = sorted(outcome.rows, key=lambda r: r["run"])
+        if workers > 1 and not dask_address and "fork" in multiprocessing.get_all_start_methods():
+            outcome.figures = _figures_in_parallel(parameters, ordered, metrics, out, workers)
+        else:
+            outcome.figures = figures.sweep_figures(parameters, ordered, metrics, out)
     return outcome
 
 

@@ -158,14 +158,18 @@ def _volatile_free(rows: list[dict]) -> list[dict]:
                   key=lambda r: int(r["run"]))
 
 
-def test_warm_workers_give_the_rows_of_a_serial_sweep(tmp_path: Path) -> None:
-    """Workers forked after the warm-up (kernels loaded in the parent) compute what one process does."""
+def test_warm_workers_give_the_rows_and_figures_of_a_serial_sweep(tmp_path: Path) -> None:
+    """Workers forked after the warm-up (kernels loaded in the parent) compute what one process does,
+    and the figures drawn on forked processes are the serial sweep's files, byte for byte."""
     scenario = Scenario.from_dict(SHORT_HOVER)
     grid = parse_settings(["tether.stiffness=0,0.1,0.2"])
-    run_sweep(scenario, grid, tmp_path / "serial", workers=1, progress=False)
-    run_sweep(scenario, grid, tmp_path / "pool", workers=2, progress=False)
+    serial_out = run_sweep(scenario, grid, tmp_path / "serial", workers=1, progress=False)
+    pool_out = run_sweep(scenario, grid, tmp_path / "pool", workers=2, progress=False)
     serial, pool = _rows(tmp_path / "serial" / "results.csv"), _rows(tmp_path / "pool" / "results.csv")
     assert len(serial) == 3 and _volatile_free(pool) == _volatile_free(serial)
+    assert [p.name for p in pool_out.figures] == [p.name for p in serial_out.figures]
+    assert serial_out.figures and all(
+        a.read_bytes() == b.read_bytes() for a, b in zip(serial_out.figures, pool_out.figures, strict=True))
 
 
 WARM_UP_CHECK = """
