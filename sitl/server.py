@@ -282,8 +282,10 @@ class SimulationServer:
         warm.hil_gps(0, 3, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 1.0, 1.0, 10)
         warm.hil_state_quaternion(0, np.array([1.0, 0, 0, 0]), zero, 0.0, 0.0, 0.0, zero, 0.0, zero)
         warm.heartbeat()
-        if self.winch is None:
-            self.model.step(s, self.dt, 0.0, zero)
+        if self.winch is None:  # the frame step as _advance calls it; the rotors are left as they were
+            speeds = self.rotors.speeds
+            self.model.step_frame(s, self.dt, self.steps, self.rotors, np.zeros_like(speeds))
+            self.rotors.speeds = speeds
         else:
             self.winch.warm_up(s, self.dt)
         json.dumps(
@@ -371,7 +373,12 @@ class SimulationServer:
     # ================================================================== waiting and pacing
     def _idle(self) -> None:
         """The world stands still: serve connections, commands and a slow status."""
+        phase = self.phase
         self._handle(self.link.poll(_IDLE_POLL_S))
+        if self.phase != phase:
+            # An autopilot connected in this poll: the idle status would go out as a "running" sample
+            # at the current time, before that time's first frame, in some runs and not others.
+            return
         if self.ground_link is not None:
             self.ground_link.serve(self.time_us, idle=True)
         now = time.perf_counter()
@@ -577,14 +584,10 @@ class SimulationServer:
         """
         state = self.state
         velocity_before = state.velocity.copy()
-        rotors = self.rotors
-        step = self.model.step if self.winch is None else self.winch.step  # the winch steps the tether
+        step = None if self.winch is None else self.winch.step  # the winch steps the tether
         dt = self.dt if (frame_us, steps) == (self.frame_us, self.steps) else frame_us * 1e-6 / steps
         try:
-            for _ in range(steps):
-                rotors.step(u, dt)
-                thrust, moment = rotors.wrench()
-                state = step(state, dt, thrust, moment)
+            state, thrust, moment = self.model.step_frame(state, dt, steps, self.rotors, u, step)
         except SimulationDiverged as exc:
             self._diverge(exc)
             return None

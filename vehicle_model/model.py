@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -11,6 +12,7 @@ from vehicle_model import forces as F
 from vehicle_model.base_motion import anchor_track
 from vehicle_model.joints import geometric_joint_energy, paper_joint_energy
 from vehicle_model.params import Environment, TetherParams, VehicleParams
+from vehicle_model.rotors import Rotors
 from vehicle_model.state import State
 
 _STATUS_TEXT = {
@@ -147,6 +149,46 @@ class TetheredMulticopter:
             raise diverged(status, index, time)
         return State.from_flat(y, self.links, time)
 
+    def step_frame(self, s: State, dt: float, steps: int, rotors: Rotors, commands: np.ndarray,
+                   step: Callable[[State, float, float, np.ndarray], State] | None = None,
+                   ) -> tuple[State, float, np.ndarray]:
+        """`steps` RK4 steps of dt, each after one step of the rotors' lag toward `commands` (held): one
+        sensor frame of the physics server, or of a direct run. Returns the new state and the last
+        step's thrust and moment; `rotors.speeds` ends where the last step taken left them.
+
+        A fixed anchor takes one compiled call for the whole frame (dynamics.rk4_frame: the same
+        arithmetic as the loop); a moving base, a reeling state or another `step` (the winch's) loop in
+        Python. Raises SimulationDiverged as step does.
+        """
+        if step is not None or self.tether.moving_base or s.reeling:
+            step = self.step if step is None else step
+            thrust, moment = 0.0, np.zeros(3)
+            for _ in range(steps):
+                rotors.step(commands, dt)
+                thrust, moment = rotors.wrench()
+                s = step(s, dt, thrust, moment)
+            return s, thrust, moment
+        commands = np.asarray(commands, dtype=float)
+        if not (math.isfinite(dt) and dt > 0.0 and steps >= 1 and commands.shape == rotors.speeds.shape):
+            raise ValueError(f"step_frame needs a finite dt > 0, steps >= 1 and one command per rotor; got "
+                             f"dt={dt!r}, steps={steps!r}, commands={commands!r}")
+        if s.links != self.links:
+            raise ValueError(f"state has {s.links} links, the model {self.links}")
+        dt = float(dt)
+        times = [s.time]
+        for _ in range(steps):
+            times.append(times[-1] + dt)  # as step advances time, one addition per step
+        winds = np.array([self.wind_at(t + 0.5 * dt) for t in times[:-1]])
+        alpha, alpha_down = rotors.lag(dt)
+        max_thrust, health, allocation = rotors.kernel_arguments()
+        y, speeds, w, status, index, taken = dynamics.rk4_frame(
+            s.flat, dt, commands, rotors.speeds, alpha, alpha_down, max_thrust, health, allocation, winds,
+            self._links, self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
+        rotors.speeds = speeds
+        if status != dynamics.OK:
+            raise diverged(status, index, times[taken])
+        return State.from_flat(y, self.links, times[-1]), float(w[0]), w[1:4].copy()
+
     def accelerations(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
                       reel_acceleration: float = 0.0, density: float = 0.0,
                       drum_compliance: float = 0.0) -> dict:
@@ -182,12 +224,16 @@ class TetheredMulticopter:
         """Axial tension t_i in every link (N); negative means the rod is in compression."""
         return self.accelerations(s, thrust, moment)["tensions"]
 
-    def anchor_force(self, s: State) -> np.ndarray:
-        """Force the anchor segment exerts on the last node (N, NED); zeros when free or slack."""
+    def anchor_force(self, s: State, positions: np.ndarray | None = None) -> np.ndarray:
+        """Force the anchor segment exerts on the last node (N, NED); zeros when free or slack.
+
+        `positions`: node_positions(s), when the caller has it already (the truth payload does).
+        """
         out = np.zeros((self.links + 1, 3))
         if self.tether.anchor is None or self.links == 0:
             return np.zeros(3)
-        F.anchor_force(self.node_positions(s), self.node_velocities(s), self.scalars_at(s.time), out)
+        positions = self.node_positions(s) if positions is None else positions
+        F.anchor_force(positions, self.node_velocities(s), self.scalars_at(s.time), out)
         return out[-1].copy()
 
     def base_power(self, s: State) -> float:
@@ -205,7 +251,13 @@ class TetheredMulticopter:
 
     def node_velocities(self, s: State) -> np.ndarray:
         """(n+1, 3) NED velocities, row 0 the vehicle (m/s)."""
-        rel = np.cross(s.link_rates, s.link_directions) * self.tether.link_length[:, None]
+        w, q = s.link_rates, s.link_directions
+        # w x q by columns: np.cross's own products and differences, without its Python set-up
+        rel = np.empty_like(q)
+        rel[:, 0] = w[:, 1] * q[:, 2] - w[:, 2] * q[:, 1]
+        rel[:, 1] = w[:, 2] * q[:, 0] - w[:, 0] * q[:, 2]
+        rel[:, 2] = w[:, 0] * q[:, 1] - w[:, 1] * q[:, 0]
+        rel *= self.tether.link_length[:, None]
         if s.reeling:  # the last link lengthens at the payout rate
             rel[-1] += s.reel_rate * s.link_directions[-1]
         return np.vstack([s.velocity, s.velocity + np.cumsum(rel, axis=0)])
@@ -262,3 +314,21 @@ def rotation_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
         [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
         [-sp, sr * cp, cr * cp],
     ])
+
+
+def load_kernels() -> None:
+    """Load the compiled kernels a run of a fixed-anchor model calls (one step, one frame, the forces the
+    truth reports) into this process, from numba's cache or by compiling them.
+
+    The first call of each kernel in a process costs about a second in all; a process that forks
+    workers calls this first, so that its workers start with the kernels loaded (and share them).
+    """
+    from vehicle_model.initial import hanging  # it imports this module
+    from vehicle_model.rotors import quad_x
+
+    model = TetheredMulticopter(VehicleParams(), TetherParams(links=2), Environment())
+    s = hanging(model, np.array([0.0, 0.0, -5.0]))
+    s = model.step(s, 1e-3, 1.0, np.zeros(3))
+    s, thrust, moment = model.step_frame(s, 1e-3, 2, Rotors(quad_x()), np.zeros(4))
+    model.tether_force(s, thrust, moment)
+    model.anchor_force(s)
