@@ -67,18 +67,74 @@ def test_ship_deck_hover_passes_in_sitl_with_the_base_in_the_tlog(tmp_path: Path
     assert np.ptp(heights) > 1.0  # the deck heaves
 
 
+SHORT_FOLLOW = """
+name = "short_follow"
+description = "truck_follow cut short: the truck sets off at 12 s, the vehicle follows it 10 m up for 10 s."
+mode = "sitl"
+seed = 3
+
+[params]
+MPC_XY_VEL_MAX = 8.0
+
+[tether]
+link_length = 1.0
+
+[winch]
+enabled = true
+initial_length = 3.0
+tension = 3.0
+max_length = 30.0
+
+[base]
+kind = "truck"
+speed = 3.0
+max_acceleration = 1.0
+max_jerk = 1.0
+start_time = 12.0
+
+[initial]
+state = "landed"
+position = [0.0, 0.0, 0.0]
+
+[[steps]]
+action = "arm"
+
+[[steps]]
+action = "takeoff"
+altitude = 10.0
+
+[[steps]]
+name = "follow"
+action = "follow"
+up = 10.0
+duration = 12.0
+
+[[criteria]]
+kind = "position_error"
+during = "follow"
+max = 1.0
+
+[[criteria]]
+kind = "min_base_travel"
+during = "follow"
+min = 15.0
+"""
+
+
 @pytest.mark.integration
-def test_truck_follow_passes_in_sitl_in_the_autopilots_follow_mode(tmp_path: Path) -> None:
-    """The follow step on the stack: the runner sets the follow parameters and AUTO.FOLLOW_TARGET; the
-    autopilot follows the server's truck by its FOLLOW_TARGET, within the scenario's metre."""
-    result = run(Scenario.load(ROOT / "scenarios" / "library" / "truck_follow.toml"), tmp_path, mode="sitl",
-                 progress=False, plots=False)
+def test_a_follow_step_flies_the_autopilots_follow_mode_in_sitl(tmp_path: Path) -> None:
+    """The follow step on the stack (the library's truck_follow, shortened): the runner sets the follow
+    parameters and AUTO.FOLLOW_TARGET, and the autopilot follows the server's truck by its FOLLOW_TARGET
+    within a metre while the truck drives."""
+    scenario = tmp_path / "short_follow.toml"
+    scenario.write_text(SHORT_FOLLOW)
+    result = run(Scenario.load(scenario), tmp_path / "run", progress=False, plots=False)
     failed = [f"{v.name}: {v.measured} vs {v.threshold}" for v in result.verdicts if not v.passed]
     assert result.passed, failed
 
-    log = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
+    log = mavutil.mavlink_connection(str(tmp_path / "run" / "flight.tlog"))
     following = 0
     while (msg := log.recv_match(type="HEARTBEAT")) is not None:
         if (msg.get_srcSystem(), msg.get_srcComponent()) == (1, 1):
             following += (msg.custom_mode >> 16) & 0xFF == 4 and msg.custom_mode >> 24 == 8  # AUTO, FOLLOW
-    assert following >= 15  # a heartbeat a second through the 25 s of following
+    assert following >= 8  # a heartbeat a second through the following

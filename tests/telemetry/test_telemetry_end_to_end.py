@@ -21,7 +21,6 @@ from telemetry_procs import (
     peer_session,
     processes,
     query_json,
-    rate_hz,
     wait_for,
 )
 
@@ -68,7 +67,10 @@ def test_truth_and_mirrored_gcs_telemetry_at_promised_rates(stack):
     samples = collector.by_key(since)
 
     truth = samples[truth_key]
-    assert rate_hz(truth) >= 100.0
+    # Rates on the simulation's clock, which paces both the server and the autopilot: a loaded machine
+    # that runs the stack below real time slows every stream alike and breaks no promise.
+    simulated = truth[-1][1]["time"] - truth[0][1]["time"]
+    assert simulated > 0.5 * MEASURE_S and (len(truth) - 1) / simulated >= 100.0
     schema = load_schema("truth_state.json")
     for _, payload in truth[:: max(1, len(truth) // 25)]:
         jsonschema.validate(payload, schema)
@@ -80,7 +82,7 @@ def test_truth_and_mirrored_gcs_telemetry_at_promised_rates(stack):
         if promised >= 1.0:
             assert arrivals, f"{name} ({promised} Hz on the GCS link) was not mirrored"
         if promised >= 4.0:
-            assert rate_hz(arrivals) == pytest.approx(promised, rel=0.25), name
+            assert len(arrivals) / simulated == pytest.approx(promised, rel=0.25), name
         specific = SCHEMAS / f"mavlink_{name}.json"
         for _, payload in arrivals:
             jsonschema.validate(payload, envelope)
