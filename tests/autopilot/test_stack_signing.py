@@ -47,6 +47,13 @@ def no_ack(conn, seconds: float) -> bool:
     return conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=seconds) is None
 
 
+def drain(conn) -> None:
+    """Read what waited while another link was watched: the autopilot streams to this one at the
+    lockstep's pace, and a full socket buffer would drop the COMMAND_ACK that comes next."""
+    while conn.recv_match(blocking=False) is not None:
+        pass
+
+
 def mode_is(main, sub):
     return lambda m: m.get_srcComponent() == 1 and m.custom_mode == (main << 16) | (sub << 24)
 
@@ -105,6 +112,7 @@ def test_signed_flies_unsigned_wrong_key_and_replays_are_ignored(signed_stack, t
             client.mav.command_long_send(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)
             client.mav.command_long_send(1, 1, 176, 0, 1, 4, 6, 0, 0, 0, 0)  # DO_SET_MODE AUTO.LAND
             assert no_ack(client, 3.0)
+        drain(m)
         m.mav.command_long_send(1, 1, 512, 0, M.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
         assert (
             wait(m, "COMMAND_ACK", lambda a: a.command == 512, 30.0, "signed link still answered").result == 0
@@ -135,6 +143,7 @@ def test_signed_flies_unsigned_wrong_key_and_replays_are_ignored(signed_stack, t
         wait(m, "HEARTBEAT", lambda b: b.get_srcComponent() == 1, 10.0, "heartbeat signed with the new key")
         old.mav.command_long_send(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)
         assert no_ack(old, 3.0)
+        drain(m)
         m.mav.command_long_send(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)  # land, with the new key
         assert wait(m, "COMMAND_ACK", lambda a: a.command == 21, 30.0, "LAND ACK").result == 0
         wait(
