@@ -159,11 +159,13 @@ class Stack:
             ],
         )
 
-    def wait_for_server(self, timeout: float = 60.0) -> None:
+    def wait_for_server(self, timeout: float = 300.0) -> None:
         """Until the server logs that it listens for the autopilot (its last start-up line: Zenoh is up too).
 
         Not a probe connection: the server would take it for an autopilot and send it a frame,
-        which would advance the simulation before the run starts.
+        which would advance the simulation before the run starts. The wait is long because the
+        first run after an install or a physics change compiles the kernels before it listens (numba,
+        cached afterwards), a minute or more on a loaded machine; a server that dies ends it at once.
         """
         deadline = time.monotonic() + timeout
         log_file = self.dir / "sim.log"

@@ -180,7 +180,9 @@ class TestArduPilotClients:
                 proc.kill()
         assert armed_seen and {4, 6} <= modes  # GUIDED, then RTL
         assert 4.8 <= highest < 5.6
-        assert 2.5 < furthest_north < 3.6
+        # The script turns to RTL once within 5e-6 deg (0.56 m) of a point 3 m north of where it
+        # reached 4.8 m, which may itself be a little off home: at least 3 - 0.56 - 0.3 m north.
+        assert 2.14 < furthest_north < 3.6
         disarmed = lambda m: m.get_srcComponent() == 1 and not m.base_mode & 128  # noqa: E731
         watch.wait(disarmed, ("HEARTBEAT",), 10.0, "disarmed")
         final = watch.position()
@@ -224,5 +226,6 @@ class TestPx4Clients:
         finally:
             if proc.poll() is None:
                 proc.kill()
-        assert 2.2 < highest < 3.0 and 2.5 < furthest_north < 3.6
+        # It lands once within 5e-6 deg (0.56 m) of 3 m north of home: at least 2.44 m north.
+        assert 2.2 < highest < 3.0 and 2.3 < furthest_north < 3.6
         watch.wait_disarmed(10.0)
