@@ -9,6 +9,7 @@ winch's reeling tether, and both on a moving base.
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 
 import numpy as np
@@ -17,18 +18,27 @@ from sitl import config, ground_winch, world
 from vehicle_model.model import load_kernels
 
 
+def _warm(base: str) -> None:
+    """One base's kernels: without the winch, then with it (whose landed start settles on a fixed base)."""
+    if base == "fixed":
+        load_kernels()
+    for winch in (False, True):
+        cfg = config.from_dict({"base": {"kind": base}, "winch": {"enabled": winch}})
+        model = world.build_model(cfg)
+        if winch:
+            drum = ground_winch.GroundWinch(cfg, model)
+            drum.warm_up(drum.initial_state(cfg, 1e-3), 1e-3)
+        else:
+            model.step(world.initial_state(model, cfg), 1e-3, 25.0, np.zeros(3))
+
+
 def main() -> None:
+    """The fixed and the moving base on two processes: each compiles kernels of its own (1.5 min each)."""
     start = time.perf_counter()
-    load_kernels()
-    for base in ({"kind": "fixed"}, {"kind": "ship"}):
-        for winch in (False, True):
-            cfg = config.from_dict({"base": base, "winch": {"enabled": winch}})
-            model = world.build_model(cfg)
-            if winch:
-                drum = ground_winch.GroundWinch(cfg, model)
-                drum.warm_up(drum.initial_state(cfg, 1e-3), 1e-3)
-            else:
-                model.step(world.initial_state(model, cfg), 1e-3, 25.0, np.zeros(3))
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        pool.map(_warm, ("fixed", "ship"))
+    _warm("fixed")  # and load them here: a quick check that every cache entry is in place
+    _warm("ship")
     print(f"physics kernels ready in {time.perf_counter() - start:.1f} s")
 
 
