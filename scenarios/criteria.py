@@ -222,8 +222,7 @@ def evaluate(
             name, kind, measured <= a["max_deg"], measured, a["max_deg"], "deg", window, "largest tilt"
         )
     if kind in ("min_base_travel", "min_base_heave"):  # the base did what the scenario says it does
-        anchor = np.column_stack([rec["anchor_north"], rec["anchor_east"], rec["anchor_down"]])[inside]
-        anchor = anchor[np.all(np.isfinite(anchor), axis=1)]
+        anchor = rec.anchor_points(inside)
         if len(anchor) == 0:
             return Verdict(name, kind, False, None, a["min"], "m", window, "no anchor in the window")
         if kind == "min_base_travel":

@@ -416,6 +416,16 @@ class DirectRun:
     events: list[tuple[float, str]] = field(default_factory=list)
 
 
+def anchored(model: TetheredMulticopter) -> bool:
+    """The tether is held at its far end (on the ground or on a moving base)."""
+    return bool(model.links) and model.tether.anchor is not None
+
+
+def anchor_or_nan(model: TetheredMulticopter, time: float) -> np.ndarray:
+    """Where the tether is held at `time` (NED, m; it moves with a base), NaN for a free end."""
+    return model.anchor_at(time)[0] if anchored(model) else np.full(3, math.nan)
+
+
 def observation(
     now: float,
     state: State,
@@ -428,8 +438,7 @@ def observation(
     theta = np.degrees(model.link_angles(state)) if model.links else np.zeros(0)
     tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(state.attitude[2, 2])))))
     landed = on_ground(state.position, state.velocity, model.vehicle.gear_height)
-    anchored = model.links and model.tether.anchor is not None
-    base = model.anchor_at(now)[0] if anchored else np.full(3, math.nan)
+    base = anchor_or_nan(model, now)
     return {
         "time": now,
         "altitude": -float(state.position[2]),
@@ -471,7 +480,7 @@ def run_direct(scenario: Scenario, progress: Callable[[float], None] | None = No
     pilot = DirectPilot(
         params, home, math.radians(start.yaw_deg), state.position.copy() if hovering else None
     )
-    if world_.model.links and world_.model.tether.anchor is not None:
+    if anchored(world_.model):
         pilot.base_at = lambda t: world_.model.anchor_at(t)
     session = DirectSession(pilot, world_)
     timeline = Timeline(
@@ -553,8 +562,7 @@ def _sample(
     pilot: DirectPilot,
 ) -> Sample:
     q = state.link_directions
-    anchored = model.links and model.tether.anchor is not None
-    anchor = model.anchor_at(state.time)[0] if anchored else np.full(3, math.nan)
+    anchor = anchor_or_nan(model, state.time)
     reading = world_.winch.reading(state) if world_.winch is not None else None
     return Sample(
         time=now,

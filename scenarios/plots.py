@@ -144,10 +144,7 @@ def base(rec: Recording, path: Path, title: str) -> Path:
 
 def moving_anchor(rec: Recording) -> bool:
     """True when the anchor moved during the run (a truck or ship base)."""
-    if not rec.has("anchor_north") or not len(rec.time):
-        return False
-    anchor = np.column_stack([rec["anchor_north"], rec["anchor_east"], rec["anchor_down"]])
-    anchor = anchor[np.all(np.isfinite(anchor), axis=1)]
+    anchor = rec.anchor_points()
     return len(anchor) > 1 and float(np.max(np.ptp(anchor, axis=0))) > 1e-6
 
 

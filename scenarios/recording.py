@@ -205,6 +205,15 @@ class Recording:
         """(samples, links) polar angles in degrees."""
         return self.array[:, [self._index[f"theta_{i + 1}"] for i in range(self.links)]]
 
+    def anchor_points(self, inside: np.ndarray | None = None) -> np.ndarray:
+        """Where the tether was held (NED, m), a row per sample (in the mask `inside`) that has one."""
+        if not self.has("anchor_north"):
+            return np.zeros((0, 3))
+        anchor = np.column_stack([self["anchor_north"], self["anchor_east"], self["anchor_down"]])
+        if inside is not None:
+            anchor = anchor[inside]
+        return anchor[np.all(np.isfinite(anchor), axis=1)]
+
     @property
     def nodes(self) -> np.ndarray:
         """(samples, links + 1, 3) node positions (NED, m)."""

@@ -37,8 +37,6 @@ def main() -> None:
     start = time.perf_counter()
     with multiprocessing.get_context("fork").Pool(2) as pool:
         pool.map(_warm, ("fixed", "ship"))
-    _warm("fixed")  # and load them here: a quick check that every cache entry is in place
-    _warm("ship")
     print(f"physics kernels ready in {time.perf_counter() - start:.1f} s")
 
 
