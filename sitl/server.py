@@ -692,7 +692,7 @@ class SimulationServer:
             self.ring.append(_RingEntry(self._truth_model(snap.state), snap, tether))
             # Thin out only when running faster than real time on purpose; a real-time loop that
             # catches up after a hiccup publishes every sample.
-            fast = self.phase == LOCKSTEP or self.pacer.speed > 1.0
+            fast = self.pacer.speed <= 0.0 or self.pacer.speed > 1.0  # unpaced (--speed 0), or sped up
             if not fast or now - self._last_truth_wall >= self._truth_min_wall_s:
                 self._last_truth_wall = now
                 self._publish_truth(snap)
