@@ -31,6 +31,7 @@ lint: $(VENV)/.installed-test
 test: $(VENV)/.installed-test
 	$(BIN)/ruff check .
 	$(BIN)/python -m sitl.warm_kernels
+	$(BIN)/python -m autopilot_bridge.warm_up
 	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not serial" --durations=15
 	$(BIN)/python -m pytest -m serial --durations=5
 

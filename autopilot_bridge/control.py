@@ -18,6 +18,9 @@ M = J Krate (w_sp - w) + w x J w, body FRD.
 Mixer: the inverse of the quad-X allocation [f, Mx, My, Mz] = A t, with thrust priority: collective
 first, roll and pitch scaled down until every motor fits in [0, Tmax], yaw last with what is left.
 Commands u = sqrt(t / Tmax) because the motors give T = Tmax u^2.
+
+The attitude law and the mixer run every sensor sample (250 Hz), so they are compiled (numba, no
+fast-math: IEEE operations in the order written); the position loop runs at 50 Hz in Python.
 """
 
 from __future__ import annotations
@@ -26,9 +29,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from autopilot_bridge.params import ParamTable
-from autopilot_bridge.rotation import cross, norm, to_euler, vee
+from autopilot_bridge.rotation import cross, norm, to_euler
 from autopilot_bridge.topics import Setpoint, TetherEstimate
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -58,6 +62,7 @@ class Gains:
     motor_thrust_max: float  # N
     allocation: np.ndarray  # (4, 4)
     allocation_inverse: np.ndarray  # (4, 4)
+    attitude_table: np.ndarray  # (4, 3) rows att_p, rate_p, rate_max, inertia: one array for the kernel
 
     @classmethod
     def from_params(cls, p: ParamTable) -> Gains:
@@ -65,10 +70,14 @@ class Gains:
         A = allocation_matrix(p["VEH_ARM_LEN"], p["MOT_TORQUE_COEF"])
         vel_p = np.array([p["MPC_XY_VEL_P_ACC"]] * 2 + [p["MPC_Z_VEL_P_ACC"]])
         pos_p = np.array([p["MPC_XY_P"]] * 2 + [p["MPC_Z_P"]])
+        att_p = np.array([p["MC_ROLL_P"], p["MC_PITCH_P"], p["MC_YAW_P"]])
+        rate_p = np.array([p["MC_ROLLRATE_P"], p["MC_PITCHRATE_P"], p["MC_YAWRATE_P"]])
+        rate_max = np.radians([p["MC_ROLLRATE_MAX"], p["MC_PITCHRATE_MAX"], p["MC_YAWRATE_MAX"]])
+        inertia = np.array([p["VEH_IXX"], p["VEH_IYY"], p["VEH_IZZ"]])
         return cls(
             mass=p["VEH_MASS"],
             gravity=p["VEH_GRAVITY"],
-            inertia=np.array([p["VEH_IXX"], p["VEH_IYY"], p["VEH_IZZ"]]),
+            inertia=inertia,
             pos_p=pos_p,
             vel_p=vel_p,
             vel_i=np.array([p["MPC_XY_VEL_I_ACC"]] * 2 + [p["MPC_Z_VEL_I_ACC"]]),
@@ -77,12 +86,13 @@ class Gains:
             thrust_max=p["MPC_THR_MAX"] * total_max,
             tilt_max=math.radians(p["MPC_TILTMAX_AIR"]),
             xy_speed_max=p["MPC_XY_VEL_MAX"],
-            att_p=np.array([p["MC_ROLL_P"], p["MC_PITCH_P"], p["MC_YAW_P"]]),
-            rate_p=np.array([p["MC_ROLLRATE_P"], p["MC_PITCHRATE_P"], p["MC_YAWRATE_P"]]),
-            rate_max=np.radians([p["MC_ROLLRATE_MAX"], p["MC_PITCHRATE_MAX"], p["MC_YAWRATE_MAX"]]),
+            att_p=att_p,
+            rate_p=rate_p,
+            rate_max=rate_max,
             motor_thrust_max=p["MOT_THRUST_MAX"],
             allocation=A,
             allocation_inverse=np.linalg.inv(A),
+            attitude_table=np.ascontiguousarray(np.vstack([att_p, rate_p, rate_max, inertia])),
         )
 
 
@@ -174,52 +184,105 @@ def attitude_moment(
     R: np.ndarray, R_sp: np.ndarray, rates: np.ndarray, yaw_rate_ff: float, g: Gains
 ) -> np.ndarray:
     """Body moment (N m, FRD) that drives R to R_sp: geometric attitude P, rate P, gyroscopic term."""
-    e_R = 0.5 * vee(R_sp.T @ R - R.T @ R_sp)
-    rate_sp = -g.att_p * e_R
-    rate_sp[2] += yaw_rate_ff
-    rate_sp = np.array([clip(r, -m, m) for r, m in zip(rate_sp.tolist(), g.rate_max.tolist(), strict=True)])
-    J = g.inertia
-    return J * (g.rate_p * (rate_sp - rates)) + cross(rates, J * rates)
+    moment = np.empty(3)
+    _attitude_moment(R, R_sp, rates, yaw_rate_ff, g.attitude_table, moment)
+    return moment
 
 
+def mix(collective: float, moment: np.ndarray, g: Gains) -> tuple[np.ndarray, bool]:
+    """Motor commands (0..1) for a collective thrust (N) and body moment; True if anything was cut."""
+    commands = np.empty(4)
+    saturated = _mix(collective, moment[0], moment[1], moment[2], g.allocation_inverse,
+                     g.motor_thrust_max, commands)
+    return commands, saturated
+
+
+def attitude_commands(
+    R: np.ndarray, R_sp: np.ndarray, rates: np.ndarray, thrust_vector: np.ndarray, spin_min: float, g: Gains
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """One attitude-loop step in flight: (motor commands, collective thrust N, body moment N m).
+
+    The collective is the thrust vector's part along the body's up axis; the commands never fall
+    below `spin_min` (PX4's MOT_SPIN_MIN: armed motors keep turning).
+    """
+    commands, moment = np.empty(4), np.empty(3)
+    collective = _attitude_commands(R, R_sp, rates, thrust_vector, spin_min, g.attitude_table,
+                                    g.allocation_inverse, g.motor_thrust_max, commands, moment)
+    return commands, collective, moment
+
+
+# ------------------------------------------------------------------ compiled kernels (250 Hz)
+@njit(cache=True)
 def clip(x: float, lo: float, hi: float) -> float:
-    """np.clip of one float, exactly (NaN stays NaN; a value equal to a bound, a signed zero too, is kept),
-    without numpy's per-call cost: the control loop clips a handful of scalars every sensor step."""
+    """np.clip of one float, exactly (NaN stays NaN; a value equal to a bound, a signed zero too, is kept)."""
     if x < lo:  # NaN compares false both times and passes through, as in numpy
         return lo
     return hi if x > hi else x
 
 
-def _fit_scale(base: list[float], delta: list[float], upper: float) -> float:
+@njit(cache=True)
+def _attitude_moment(R, R_sp, rates, yaw_rate_ff, table, moment) -> None:
+    """e_R = 1/2 vee(Rd^T R - R^T Rd); rate setpoint -Katt e_R (yaw feed-forward added, clipped to the
+    rate limits); M = J Krate (w_sp - w) + w x J w. `table` rows: att_p, rate_p, rate_max, inertia."""
+    E = np.empty((3, 3))  # Rd^T R
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = R_sp[0, i] * R[0, j] + R_sp[1, i] * R[1, j] + R_sp[2, i] * R[2, j]
+    e0 = 0.5 * (E[2, 1] - E[1, 2])
+    e1 = 0.5 * (E[0, 2] - E[2, 0])
+    e2 = 0.5 * (E[1, 0] - E[0, 1])
+    sp0 = clip(-table[0, 0] * e0, -table[2, 0], table[2, 0])
+    sp1 = clip(-table[0, 1] * e1, -table[2, 1], table[2, 1])
+    sp2 = clip(-table[0, 2] * e2 + yaw_rate_ff, -table[2, 2], table[2, 2])
+    w0, w1, w2 = rates[0], rates[1], rates[2]
+    j0, j1, j2 = table[3, 0], table[3, 1], table[3, 2]
+    h0, h1, h2 = j0 * w0, j1 * w1, j2 * w2
+    moment[0] = j0 * (table[1, 0] * (sp0 - w0)) + (w1 * h2 - w2 * h1)
+    moment[1] = j1 * (table[1, 1] * (sp1 - w1)) + (w2 * h0 - w0 * h2)
+    moment[2] = j2 * (table[1, 2] * (sp2 - w2)) + (w0 * h1 - w1 * h0)
+
+
+@njit(cache=True)
+def _fit_scale(base, delta, upper: float) -> float:
     """Largest s in [0, 1] with 0 <= base + s delta <= upper for every motor."""
     s = 1.0
-    for b, d in zip(base, delta, strict=True):
+    for i in range(base.shape[0]):
+        d = delta[i]
         if d > 1e-12:
-            s = min(s, (upper - b) / d)
+            s = min(s, (upper - base[i]) / d)
         elif d < -1e-12:
-            s = min(s, -b / d)
+            s = min(s, -base[i] / d)
     return max(0.0, s)
 
 
-def mix(collective: float, moment: np.ndarray, g: Gains) -> tuple[np.ndarray, bool]:
-    """Motor commands (0..1) for a collective thrust (N) and body moment; True if anything was cut.
-
-    Four motors' worth of element-wise arithmetic, so it runs on Python floats (the same IEEE
-    operations, one by one, as numpy's) instead of paying numpy's call overhead a dozen times a step.
-    """
-    tmax = g.motor_thrust_max
-    m0, m1, m2 = float(moment[0]), float(moment[1]), float(moment[2])
-    base, roll_pitch, yaw = [], [], []
-    for a0, a1, a2, a3 in g.allocation_inverse.tolist():
-        base.append(clip(a0 * collective, 0.0, tmax))
-        roll_pitch.append(a1 * m0 + a2 * m1)
-        yaw.append(a3 * m2)
+@njit(cache=True)
+def _mix(collective: float, m0: float, m1: float, m2: float, inverse, tmax: float, commands) -> bool:
+    """Thrust priority: collective first, roll and pitch scaled to fit, yaw with what is left."""
+    n = inverse.shape[0]
+    base, roll_pitch, yaw = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        base[i] = clip(inverse[i, 0] * collective, 0.0, tmax)
+        roll_pitch[i] = inverse[i, 1] * m0 + inverse[i, 2] * m1
+        yaw[i] = inverse[i, 3] * m2
     s_rp = _fit_scale(base, roll_pitch, tmax)
-    thrusts = [b + s_rp * rp for b, rp in zip(base, roll_pitch, strict=True)]
+    thrusts = np.empty(n)
+    for i in range(n):
+        thrusts[i] = base[i] + s_rp * roll_pitch[i]
     s_y = _fit_scale(thrusts, yaw, tmax)
-    thrusts = [clip(t + s_y * y, 0.0, tmax) for t, y in zip(thrusts, yaw, strict=True)]
-    saturated = s_rp < 1.0 or s_y < 1.0 or collective > 4.0 * tmax or collective < 0.0
-    return np.array([math.sqrt(t / tmax) for t in thrusts]), saturated
+    for i in range(n):
+        commands[i] = math.sqrt(clip(thrusts[i] + s_y * yaw[i], 0.0, tmax) / tmax)
+    return s_rp < 1.0 or s_y < 1.0 or collective > 4.0 * tmax or collective < 0.0
+
+
+@njit(cache=True)
+def _attitude_commands(R, R_sp, rates, thrust_vector, spin_min, table, inverse, tmax, commands, moment):
+    up = -(thrust_vector[0] * R[0, 2] + thrust_vector[1] * R[1, 2] + thrust_vector[2] * R[2, 2])
+    collective = max(up, 0.0)
+    _attitude_moment(R, R_sp, rates, 0.0, table, moment)
+    _mix(collective, moment[0], moment[1], moment[2], inverse, tmax, commands)
+    for i in range(commands.shape[0]):
+        commands[i] = max(commands[i], spin_min)
+    return collective
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@ the accelerometer rotated to NED, corrected by GPS position and velocity and by 
 local origin (NED zero) is the first good GPS fix.
 
 With EST_USE_TRUTH = 1 the simulator's HIL_STATE_QUATERNION replaces both, for comparisons.
-No I/O here: samples in, a VehicleEstimate out.
+No I/O here: samples in, a VehicleEstimate out. The per-sample filter steps are compiled (numba, no
+fast-math), since they run at the sensor rate on the lockstep's serial path.
 """
 
 from __future__ import annotations
@@ -18,11 +19,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from autopilot_bridge import declination as magnetic_model
 from autopilot_bridge import geo, rotation
 from autopilot_bridge.params import ParamTable
-from autopilot_bridge.rotation import cross, norm
+from autopilot_bridge.rotation import norm
 from autopilot_bridge.topics import GpsSample, ImuSample, TruthSample, VehicleEstimate
 
 BARO_FIELDS = 512 | 2048 | 4096
@@ -43,10 +45,20 @@ class AttitudeFilter:
         self.R = np.eye(3)
         self.gyro_bias = np.zeros(3)
         self.initialised = False
-        self.settled_time = 0.0  # s of consecutive agreement with the accelerometer
-        self.tilt_error = math.inf  # rad, last accelerometer disagreement
-        self.converged = False  # latched once settled; cleared only by a lasting gross disagreement
-        self.disagreement_time = 0.0  # s of consecutive gross disagreement (with |accel| near 1 g)
+        # [tilt error (rad, last accelerometer disagreement), settled time (s of consecutive agreement
+        # with the accelerometer), gross-disagreement time (s, with |accel| near 1 g), converged (1/0:
+        # latched once settled, cleared only by a lasting gross disagreement)], kept by the kernel
+        self.status = np.array([math.inf, 0.0, 0.0, 0.0])
+        self._rates = np.zeros(3)
+        self._no_mag = np.zeros(3)
+
+    @property
+    def tilt_error(self) -> float:
+        return float(self.status[0])
+
+    @property
+    def converged(self) -> bool:
+        return bool(self.status[3])
 
     def reset(self) -> None:
         self.__init__()
@@ -85,36 +97,12 @@ class AttitudeFilter:
         velocity): the accelerometer then points along g e3 - a rather than along gravity alone, and
         subtracting it keeps accelerations from tilting the estimate (PX4's ATT_ACC_COMP).
         """
-        correction = np.zeros(3)
-        norm_a = norm(accel)
-        reference = np.array([0.0, 0.0, gravity]) - motion_accel_ned
-        norm_ref = norm(reference)
-        down_est = self.R.T @ (reference / norm_ref)  # expected specific-force direction, body axes
-        if norm_a > 1e-3:
-            down_meas = -accel / norm_a
-            tilt_err = cross(down_meas, down_est)
-            self.tilt_error = norm(tilt_err)
-            if abs(norm_a - norm_ref) < 0.25 * gravity:
-                correction += w_acc * tilt_err
-                gross = self.tilt_error > DIVERGED_TILT_ERROR
-                self.disagreement_time = self.disagreement_time + dt if gross else 0.0
-        if mag is not None and w_mag > 0.0 and norm(mag) > 1e-3:
-            h = self.R @ mag
-            if math.hypot(h[0], h[1]) > 1e-3:
-                heading_err = rotation.wrap_pi(declination - math.atan2(h[1], h[0]))
-                correction += w_mag * heading_err * self.R[2, :]  # about NED down, in body axes
-        self.gyro_bias -= w_bias * correction * dt
-        rates = gyro - self.gyro_bias
-        self.R = self.R @ rotation.exp_so3((rates + correction) * dt)
-        if self.tilt_error < CONVERGED_TILT_ERROR:
-            self.settled_time += dt
-        else:
-            self.settled_time = 0.0
-        if self.settled_time >= ATTITUDE_SETTLE_S:
-            self.converged = True
-        if self.disagreement_time >= DIVERGED_TIME_S or not np.isfinite(self.R).all():
-            self.converged = False
-        return rates
+        use_mag = mag is not None and w_mag > 0.0
+        self.R = _mahony_step(
+            self.R, self.gyro_bias, self.status, self._rates, gyro, accel, mag if use_mag else self._no_mag,
+            use_mag, gravity, w_acc, w_mag, w_bias, declination, motion_accel_ned, dt,
+        )
+        return self._rates.copy()
 
     def renormalise(self) -> None:
         self.R = rotation.orthonormalize(self.R)
@@ -142,11 +130,8 @@ class PositionFilter:
         self.initialised = True
 
     def predict(self, dt: float, accel_ned: np.ndarray, accel_noise: float, bias_noise: float) -> None:
-        F, FT, Q = self._transition(dt, accel_noise, bias_noise)
-        a = accel_ned - self.x[:, 2]
-        self.x[:, 0] += self.x[:, 1] * dt + 0.5 * a * dt * dt
-        self.x[:, 1] += a * dt
-        self.P = F @ self.P @ FT + Q
+        F, _, Q = self._transition(dt, accel_noise, bias_noise)
+        _kalman_predict(self.x, self.P, F, Q, accel_ned, dt)
 
     def _transition(self, dt: float, accel_noise: float, bias_noise: float) -> tuple:
         """F, F^T and Q for one step; the sensor period hardly ever changes, so they are kept."""
@@ -163,12 +148,9 @@ class PositionFilter:
         self, state: int, measured: np.ndarray, variance: np.ndarray, axes: slice = slice(0, 3)
     ) -> np.ndarray:
         """Scalar update of one state (0 position, 1 velocity) on the chosen axes; returns innovations."""
-        P = self.P[axes]
-        innovation = measured - self.x[axes, state]
-        s = P[:, state, state] + variance
-        K = P[:, :, state] / s[:, None]
-        self.x[axes] += K * innovation[:, None]
-        self.P[axes] = P - K[:, :, None] * P[:, state, None, :]
+        first, stop, _ = axes.indices(3)
+        innovation = np.empty(stop - first)
+        _kalman_correct(self.x, self.P, state, first, measured, variance, innovation)
         return innovation
 
 
@@ -395,3 +377,104 @@ class Estimator:
             "gps": gps_fresh,
             "origin": e.origin_valid,
         }
+
+
+# ------------------------------------------------------------------ compiled kernels (sensor rate)
+@njit(cache=True)
+def _wrap_pi(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def _mahony_step(R, bias, status, rates, gyro, accel, mag, use_mag, gravity, w_acc, w_mag, w_bias,
+                 declination, motion_accel, dt):
+    """One Mahony step: returns the new R; updates bias, status and rates (see AttitudeFilter) in place."""
+    c0 = c1 = c2 = 0.0  # correction, body axes
+    norm_a = math.sqrt(accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2])
+    r0, r1, r2 = -motion_accel[0], -motion_accel[1], gravity - motion_accel[2]
+    norm_ref = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    r0, r1, r2 = r0 / norm_ref, r1 / norm_ref, r2 / norm_ref
+    d0 = R[0, 0] * r0 + R[1, 0] * r1 + R[2, 0] * r2  # expected specific-force direction, R^T ref
+    d1 = R[0, 1] * r0 + R[1, 1] * r1 + R[2, 1] * r2
+    d2 = R[0, 2] * r0 + R[1, 2] * r1 + R[2, 2] * r2
+    if norm_a > 1e-3:
+        m0, m1, m2 = -accel[0] / norm_a, -accel[1] / norm_a, -accel[2] / norm_a
+        t0, t1, t2 = m1 * d2 - m2 * d1, m2 * d0 - m0 * d2, m0 * d1 - m1 * d0
+        status[0] = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        if abs(norm_a - norm_ref) < 0.25 * gravity:
+            c0, c1, c2 = w_acc * t0, w_acc * t1, w_acc * t2
+            status[2] = status[2] + dt if status[0] > DIVERGED_TILT_ERROR else 0.0
+    if use_mag and math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2]) > 1e-3:
+        h0 = R[0, 0] * mag[0] + R[0, 1] * mag[1] + R[0, 2] * mag[2]
+        h1 = R[1, 0] * mag[0] + R[1, 1] * mag[1] + R[1, 2] * mag[2]
+        if math.hypot(h0, h1) > 1e-3:
+            k = w_mag * _wrap_pi(declination - math.atan2(h1, h0))  # about NED down, in body axes
+            c0, c1, c2 = c0 + k * R[2, 0], c1 + k * R[2, 1], c2 + k * R[2, 2]
+    bias[0] -= w_bias * c0 * dt
+    bias[1] -= w_bias * c1 * dt
+    bias[2] -= w_bias * c2 * dt
+    rates[0], rates[1], rates[2] = gyro[0] - bias[0], gyro[1] - bias[1], gyro[2] - bias[2]
+    step = _exp_so3((rates[0] + c0) * dt, (rates[1] + c1) * dt, (rates[2] + c2) * dt)
+    R_new = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R_new[i, j] = R[i, 0] * step[0, j] + R[i, 1] * step[1, j] + R[i, 2] * step[2, j]
+    status[1] = status[1] + dt if status[0] < CONVERGED_TILT_ERROR else 0.0
+    if status[1] >= ATTITUDE_SETTLE_S:
+        status[3] = 1.0
+    if status[2] >= DIVERGED_TIME_S or not np.isfinite(R_new).all():
+        status[3] = 0.0
+    return R_new
+
+
+@njit(cache=True)
+def _exp_so3(w0: float, w1: float, w2: float) -> np.ndarray:
+    """Rotation by the rotation vector w (Rodrigues). Here, not in rotation.py: numba's disk cache
+    keys a kernel on its own file, so a kernel calls only kernels of the same file."""
+    angle = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    out = np.eye(3)
+    if angle < 1e-9:
+        a, b = 1.0, 0.0
+    else:
+        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / (angle * angle)
+    K = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
+    for i in range(3):
+        for j in range(3):
+            kk = K[i, 0] * K[0, j] + K[i, 1] * K[1, j] + K[i, 2] * K[2, j]
+            out[i, j] += a * K[i, j] + b * kk
+    return out
+
+
+@njit(cache=True)
+def _kalman_predict(x, P, F, Q, accel_ned, dt: float) -> None:
+    """Each axis: x <- F x + G a (bias-corrected), P <- F P F^T + Q, in place."""
+    for axis in range(3):
+        a = accel_ned[axis] - x[axis, 2]
+        x[axis, 0] += x[axis, 1] * dt + 0.5 * a * dt * dt
+        x[axis, 1] += a * dt
+        FP = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                FP[i, j] = F[i, 0] * P[axis, 0, j] + F[i, 1] * P[axis, 1, j] + F[i, 2] * P[axis, 2, j]
+        for i in range(3):
+            for j in range(3):
+                P[axis, i, j] = FP[i, 0] * F[j, 0] + FP[i, 1] * F[j, 1] + FP[i, 2] * F[j, 2] + Q[i, j]
+
+
+@njit(cache=True)
+def _kalman_correct(x, P, state: int, first: int, measured, variance, innovation) -> None:
+    """Scalar measurement of `state` on axes first, first+1, ...: K = P h / (h P h + r), in place."""
+    for k in range(innovation.shape[0]):
+        axis = first + k
+        innovation[k] = measured[k] - x[axis, state]
+        s = P[axis, state, state] + variance[k]
+        K = np.empty(3)
+        for i in range(3):
+            K[i] = P[axis, i, state] / s
+        row = np.empty(3)
+        for j in range(3):
+            row[j] = P[axis, state, j]
+        for i in range(3):
+            x[axis, i] += K[i] * innovation[k]
+            for j in range(3):
+                P[axis, i, j] -= K[i] * row[j]

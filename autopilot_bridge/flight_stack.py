@@ -111,11 +111,10 @@ class FlightStack:
             out.motor_commands = np.full(4, self.params["MOT_SPIN_MIN"])
             out.collective_thrust = 0.0
         else:
-            body_up = -est.attitude[:, 2]
-            out.collective_thrust = max(float(out.thrust_vector @ body_up), 0.0)
-            out.moment = control.attitude_moment(est.attitude, out.attitude_setpoint, est.body_rates, 0.0, g)
-            out.motor_commands, _ = control.mix(out.collective_thrust, out.moment, g)
-            out.motor_commands = np.maximum(out.motor_commands, self.params["MOT_SPIN_MIN"])
+            out.motor_commands, out.collective_thrust, out.moment = control.attitude_commands(
+                est.attitude, out.attitude_setpoint, est.body_rates, out.thrust_vector,
+                self.params["MOT_SPIN_MIN"], g,
+            )
         airborne = self.commander.armed and self.commander.landed_state in (
             LandedState.IN_AIR,
             LandedState.LANDING,

@@ -30,6 +30,7 @@ from autopilot_bridge.scheduler import RateDivider
 from autopilot_bridge.tcp_link import TcpServer
 from autopilot_bridge.topics import GpsSample, ImuSample
 from autopilot_bridge.udp_link import UdpLink
+from autopilot_bridge.warm_up import warm_up
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -193,6 +194,7 @@ class Autopilot:
     def __init__(
         self, args: argparse.Namespace, params: ParamTable, signing_key: bytes | None = None
     ) -> None:
+        warm_up(params)  # compile or load the sensor-rate kernels before the first sample
         self.stack = FlightStack(params)
         system_id = params.get_int("MAV_SYS_ID")
         self.hil = HilLink(*args.sim, system_id=system_id)

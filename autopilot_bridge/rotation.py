@@ -7,11 +7,6 @@ import math
 import numpy as np
 
 
-def hat(v: np.ndarray) -> np.ndarray:
-    """The skew matrix of v: hat(v) @ w == cross(v, w)."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b for 3-vectors; numpy's general np.cross costs ten times more at this size."""
     a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
@@ -27,18 +22,6 @@ def norm(v: np.ndarray) -> float:
 def vee(S: np.ndarray) -> np.ndarray:
     """Inverse of `hat` for a skew matrix."""
     return np.array([S[2, 1], S[0, 2], S[1, 0]])
-
-
-_IDENTITY = np.eye(3)  # read only: every use below makes a new array
-
-
-def exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation by the rotation vector w (Rodrigues)."""
-    angle = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    K = hat(w)
-    if angle < 1e-9:
-        return _IDENTITY + K
-    return _IDENTITY + (math.sin(angle) / angle) * K + ((1.0 - math.cos(angle)) / angle**2) * (K @ K)
 
 
 def orthonormalize(R: np.ndarray) -> np.ndarray:

@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
-from autopilot_bridge.control import clip
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.topics import TetherEstimate
 
@@ -44,23 +44,47 @@ class TetherObserver:
         p = self.params
         tau = p["MOT_TIME_CONST"]
         alpha = 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau)
-        commands = np.array([clip(u, 0.0, 1.0) for u in motor_commands.tolist()])  # np.clip, cheaper at 4
-        self.motor_speeds += alpha * (commands - self.motor_speeds)
-        thrust = self.delivered_thrust()
-        force_body = p["VEH_MASS"] * specific_force + np.array([0.0, 0.0, thrust])
-        force_ned = R @ force_body
         out = self.out
         if not airborne:
             # On the ground the gear reaction dominates: publish nothing, keep the learnt weight.
+            _advance_motors(self.motor_speeds, motor_commands, alpha)
             out.force_ned = np.zeros(3)
             out.valid = False
             return out
         a_ff = 1.0 - math.exp(-dt / p["TET_FF_TAU"])
         a_hte = 1.0 - math.exp(-dt / p["TET_HTE_TAU"])
-        if not out.valid:
-            out.force_ned = force_ned.copy()
-            out.valid = True
-        else:
-            out.force_ned += a_ff * (force_ned - out.force_ned)
-        out.weight_offset += a_hte * (force_ned[2] - out.weight_offset)
+        force_ned = out.force_ned.copy()  # a new array: a consumer may hold the last one
+        out.weight_offset = _observe(
+            self.motor_speeds, motor_commands, alpha, p["MOT_THRUST_MAX"], p["VEH_MASS"], specific_force,
+            R, out.valid, a_ff, a_hte, force_ned, out.weight_offset,
+        )
+        out.force_ned, out.valid = force_ned, True
         return out
+
+
+@njit(cache=True)
+def _advance_motors(speeds, commands, alpha: float) -> None:
+    """The first-order motor lag, commands clipped to [0, 1] (NaN passes, as np.clip)."""
+    for i in range(speeds.shape[0]):
+        u = commands[i]
+        u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
+        speeds[i] += alpha * (u - speeds[i])
+
+
+@njit(cache=True)
+def _observe(speeds, commands, alpha, thrust_max, mass, specific_force, R, valid, a_ff, a_hte, force_ned,
+             weight_offset):
+    """Motor lag, then F_ext = R (m f + T e3) filtered into force_ned (in place); returns the new weight
+    offset (the slow filter of its downward part)."""
+    _advance_motors(speeds, commands, alpha)
+    total = 0.0
+    for i in range(speeds.shape[0]):
+        total += speeds[i] * speeds[i]
+    b0, b1 = mass * specific_force[0], mass * specific_force[1]
+    b2 = mass * specific_force[2] + thrust_max * total
+    for i in range(3):
+        f = R[i, 0] * b0 + R[i, 1] * b1 + R[i, 2] * b2
+        force_ned[i] = f if not valid else force_ned[i] + a_ff * (f - force_ned[i])
+        if i == 2:
+            weight_offset += a_hte * (f - weight_offset)
+    return weight_offset

@@ -361,11 +361,9 @@ class DirectPilot:
         elif self.setpoint.idle:
             self.motor_commands, self.collective = np.full(4, spin_min), 0.0
         else:
-            body_up = -est.attitude[:, 2]
-            self.collective = max(float(self.thrust_vector @ body_up), 0.0)
-            moment = control.attitude_moment(est.attitude, self.attitude_setpoint, est.body_rates, 0.0, g)
-            commands, _ = control.mix(self.collective, moment, g)
-            self.motor_commands = np.maximum(commands, spin_min)
+            self.motor_commands, self.collective, _ = control.attitude_commands(
+                est.attitude, self.attitude_setpoint, est.body_rates, self.thrust_vector, spin_min, g
+            )
         self.observer.update(dt, self.motor_commands, est.specific_force, est.attitude, self.flying)
         return self.motor_commands
 

@@ -1,0 +1,52 @@
+"""Compile (or load from numba's cache) the autopilot's sensor-rate kernels before they are needed.
+
+`python -m autopilot_bridge.warm_up` does it alone.
+
+The estimator's filter steps, the attitude law, the mixer and the tether observer are compiled on
+first use: about 6 s of one core on a fresh install, a few tenths of a second from the cache. The
+autopilot warms them up before it connects, so the first sensor sample is not answered late, and
+`make test` runs this once before the parallel pass, so that the autopilots its tests start do not
+all compile the same kernels at once. Each call below uses the argument types of the flight path.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from autopilot_bridge import control
+from autopilot_bridge.estimator import AttitudeFilter, PositionFilter
+from autopilot_bridge.params import ParamTable
+from autopilot_bridge.tether_observer import TetherObserver
+
+
+def warm_up(params: ParamTable | None = None) -> None:
+    params = params if params is not None else ParamTable()
+    gains = control.Gains.from_params(params)
+    level, zero = np.eye(3), np.zeros(3)
+    control.attitude_commands(level, level, zero, np.array([0.0, 0.0, -20.0]), 0.1, gains)
+    control.attitude_moment(level, level, zero, 0.0, gains)
+    control.mix(20.0, zero, gains)
+    accel, mag = np.array([0.0, 0.0, -9.8]), np.array([0.2, 0.0, 0.4])
+    attitude = AttitudeFilter()
+    attitude.update(0.004, zero, accel, mag, 9.8, 0.2, 0.1, 0.0, 0.0, zero)
+    attitude.update(0.004, zero, accel, None, 9.8, 0.2, 0.1, 0.0, 0.0, zero)
+    position = PositionFilter()
+    position.reset(zero, zero)
+    position.predict(0.004, zero, 0.35, 0.001)
+    position.correct(0, zero, np.ones(3))
+    position.correct(0, np.array([0.0]), np.array([1.0]), slice(2, 3))
+    observer = TetherObserver(params)
+    for airborne in (False, True, True):
+        observer.update(0.004, np.full(4, 0.5), accel, level, airborne)
+
+
+def main() -> None:
+    start = time.perf_counter()
+    warm_up()
+    print(f"autopilot kernels ready in {time.perf_counter() - start:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
