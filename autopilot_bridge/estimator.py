@@ -17,6 +17,7 @@ fast-math), since they run at the sensor rate on the lockstep's serial path.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -36,6 +37,23 @@ DIVERGED_TIME_S = 2.0
 MOTION_ACCEL_TAU = 0.15  # s, low-pass of the GPS-velocity derivative
 MAX_GPS_EPH_FOR_ORIGIN = 5.0  # m
 POSITION_VARIANCE_OK = 4.0  # m^2, horizontal position variance below which the position is usable
+
+
+@dataclass(frozen=True)
+class _Settings:
+    """The estimator's parameters, as the sensor-rate step uses them."""
+
+    gravity: float
+    model_declination: bool  # EKF2_DECL_TYPE 1: the World Magnetic Model's declination once known
+    declination: float  # rad, EKF2_MAG_DECL
+    use_truth: bool
+    gps_timeout: float
+    w_acc: float
+    w_mag: float
+    w_bias: float
+    accel_noise: float
+    bias_noise: float
+    baro_variance: np.ndarray  # (1,), m^2
 
 
 class AttitudeFilter:
@@ -170,48 +188,63 @@ class Estimator:
         self._gps_velocity: tuple[int, np.ndarray] | None = None
         self.renormalise_counter = 0
         self.model_declination: float | None = None  # rad, from the World Magnetic Model at the origin
+        self._settings_version = -1
+        self._settings_cache: _Settings | None = None
 
     def reset(self) -> None:
         """Forget everything: the simulator restarted or time ran backwards."""
         self.__init__(self.params)
 
     # ---- inputs -----------------------------------------------------------------------
-    def update_imu(self, imu: ImuSample) -> None:
+    def _settings(self) -> _Settings:
+        """The parameters the sensor-rate step reads, looked up again only when the table changed."""
         p = self.params
+        if self._settings_version != p.version:
+            self._settings_version = p.version
+            self._settings_cache = _Settings(
+                gravity=p["VEH_GRAVITY"],
+                model_declination=p.get_int("EKF2_DECL_TYPE") == 1,
+                declination=math.radians(p["EKF2_MAG_DECL"]),
+                use_truth=p.get_int("EST_USE_TRUTH") == 1,
+                gps_timeout=p["EST_GPS_TIMEOUT"],
+                w_acc=p["ATT_W_ACC"],
+                w_mag=p["ATT_W_MAG"],
+                w_bias=p["ATT_W_GYRO_BIAS"],
+                accel_noise=p["EKF2_ACC_NOISE"],
+                bias_noise=p["EKF2_ACC_B_NOISE"],
+                baro_variance=np.array([p["EKF2_BARO_NOISE"] ** 2]),
+            )
+        return self._settings_cache
+
+    def update_imu(self, imu: ImuSample) -> None:
         if self.last_imu_usec >= 0 and imu.time_usec <= self.last_imu_usec:
             self.reset()
+        cfg = self._settings()
         dt = 0.004 if self.last_imu_usec < 0 else (imu.time_usec - self.last_imu_usec) * 1e-6
         dt = min(dt, 0.05)
         self.last_imu_usec = imu.time_usec
         e = self.estimate
         e.time_usec = imu.time_usec
         e.specific_force = imu.accel.copy()
-        g = p["VEH_GRAVITY"]
+        g = cfg.gravity
         declination = (
             self.model_declination
-            if self.model_declination is not None and p.get_int("EKF2_DECL_TYPE") == 1
-            else math.radians(p["EKF2_MAG_DECL"])
+            if self.model_declination is not None and cfg.model_declination
+            else cfg.declination
         )
-        if p.get_int("EST_USE_TRUTH") == 1 and self.last_truth is not None:
+        use_truth = cfg.use_truth and self.last_truth is not None
+        if use_truth:
             self._apply_truth(self.last_truth)
         else:
             att = self.attitude
             mag = imu.mag if imu.fields_updated & MAG_FIELDS else None
-            if self.last_gps_usec < 0 or (imu.time_usec - self.last_gps_usec) * 1e-6 > p["EST_GPS_TIMEOUT"]:
+            if self.last_gps_usec < 0 or (imu.time_usec - self.last_gps_usec) * 1e-6 > cfg.gps_timeout:
                 self.motion_accel[:] = 0.0  # GPS silent: no acceleration to compensate
             if not att.initialised:
                 if not att.initialise(imu.accel, imu.mag, declination):
                     return
             rates = att.update(
-                dt,
-                imu.gyro,
-                imu.accel,
-                mag,
-                g,
-                p["ATT_W_ACC"],
-                p["ATT_W_MAG"],
-                p["ATT_W_GYRO_BIAS"],
-                declination,
+                dt, imu.gyro, imu.accel, mag, g, cfg.w_acc, cfg.w_mag, cfg.w_bias, declination,
                 self.motion_accel,
             )
             self.renormalise_counter += 1
@@ -221,13 +254,14 @@ class Estimator:
             e.attitude = att.R
             e.body_rates = rates
             e.attitude_valid = att.converged
-        accel_ned = e.attitude @ imu.accel + np.array([0.0, 0.0, g])
+        accel_ned = e.attitude @ imu.accel
+        accel_ned[2] += g
         e.acceleration = accel_ned
-        if p.get_int("EST_USE_TRUTH") == 1 and self.last_truth is not None:
+        if use_truth:
             return
         pos = self.position
         if pos.initialised:
-            pos.predict(dt, accel_ned, p["EKF2_ACC_NOISE"], p["EKF2_ACC_B_NOISE"])
+            pos.predict(dt, accel_ned, cfg.accel_noise, cfg.bias_noise)
             if (
                 imu.fields_updated & BARO_FIELDS == BARO_FIELDS
                 and math.isfinite(imu.pressure_hpa)
@@ -237,7 +271,7 @@ class Estimator:
                 if math.isnan(self.baro_offset):
                     self.baro_offset = baro_alt + pos.x[2, 0]
                 z = -(baro_alt - self.baro_offset)
-                pos.correct(0, np.array([z]), np.array([p["EKF2_BARO_NOISE"] ** 2]), slice(2, 3))
+                pos.correct(0, np.array([z]), cfg.baro_variance, slice(2, 3))
             self._publish_position()
 
     def update_gps(self, gps: GpsSample) -> None:
@@ -339,7 +373,7 @@ class Estimator:
         e.velocity = pos.x[:, 1].copy()
         fresh = (
             self.last_gps_usec >= 0
-            and (e.time_usec - self.last_gps_usec) * 1e-6 <= self.params["EST_GPS_TIMEOUT"]
+            and (e.time_usec - self.last_gps_usec) * 1e-6 <= self._settings().gps_timeout
         )
         variance_ok = pos.P[0, 0, 0] + pos.P[1, 0, 0] < POSITION_VARIANCE_OK
         finite = bool(np.isfinite(pos.x).all())  # the method: np.all adds a wrapper
