@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 
+from closed_loop import ClosedLoop
 from numba.core.registry import CPUDispatcher
 
 from autopilot_bridge import control, estimator, tether_observer
 from autopilot_bridge.topics import NavState
 from autopilot_bridge.warm_up import warm_up
-from closed_loop import ClosedLoop
 
 
 def kernels() -> dict[str, CPUDispatcher]:
