@@ -104,6 +104,9 @@ def test_an_interrupted_sweep_keeps_the_rows_already_finished(tmp_path: Path) ->
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # as from a terminal: a suite started in the background (`make test &`, nohup) hands its children
+        # SIGINT ignored, and Python then keeps it ignored, so Ctrl-C would never reach the sweep
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     results = out / "results.csv"
     deadline = time.monotonic() + 120
@@ -112,9 +115,9 @@ def test_an_interrupted_sweep_keeps_the_rows_already_finished(tmp_path: Path) ->
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the sweep finished before it could be interrupted"
-    # Ctrl-C. Once in a clean-clone run the first SIGINT went unanswered and the sweep ran to the end
-    # (not reproduced since): press it again, as a user would, but only while rows keep coming;
-    # once the sweep has stopped running it is writing its summary and must be left to finish.
+    # Ctrl-C; if rows keep coming, press it again, as a user would (a SIGINT that lands between two
+    # runs' bookkeeping must not be the only chance); once the sweep has stopped running it is writing
+    # its summary and must be left to finish.
     def finished_rows() -> int:
         return len(results.read_text().splitlines()) - 1
 
