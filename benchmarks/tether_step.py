@@ -1,8 +1,9 @@
 """Time one RK4 step of vehicle_model against MuJoCo's RK4 on the equivalent chain, in the same run.
 
-Why: the issue sets speed floors relative to MuJoCo (a fifth of its step at n = 20, a fiftieth at
-n = 100) and asks for linear growth (time(200) / time(50) <= 4.5). Both simulators are driven the way
-a user drives them, one call per step from a Python loop, so Python and dispatch overhead count.
+Why: the issues set speed floors relative to MuJoCo (issue 2: a fifth of its step at n = 20, a
+fiftieth at n = 100; issue 13: a tenth at n = 20, a hundredth at n = 100) and ask for linear
+growth (time(200) / time(50) <= 4.5). Both simulators are driven the way a user drives them, one
+call per step from a Python loop, so Python and dispatch overhead count.
 
 The MuJoCo model: a free body with the vehicle's mass and inertia, then n nested bodies, each on a
 ball joint (stiffness and damping of the tether joints) with a point mass one link length below the
@@ -55,8 +56,9 @@ NODE_INERTIA = 1e-3  # kg m^2, MuJoCo node bodies only (see the module docstring
 HOVER_DEPTH = 100.0  # m above the ground: the vehicle hangs well clear of it
 MIN_ITERATIONS = 5
 
-# The floors of issue 2, as (label, n or pair of n, bound).
-RATIO_FLOORS = ((20, 5.0), (100, 50.0))
+# The floors of issue 2 (MuJoCo / tethersim at least), then of issue 13 (model.step / MuJoCo at most:
+# 0.10 at n = 20 is MuJoCo / tethersim >= 10, 0.01 at n = 100 is >= 100).
+RATIO_FLOORS = ((20, 5.0), (100, 50.0), (20, 10.0), (100, 100.0))
 SCALING_PAIR = (50, 200)
 SCALING_CEILING = 4.5
 
