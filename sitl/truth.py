@@ -117,12 +117,11 @@ def state_payload(
     """The truth/state message as a dict; see sitl/telemetry/schemas/truth_state.json."""
     s = snap.state
     roll, pitch, yaw = euler_from_rotation(s.attitude)
-    nodes = model.node_positions(s)
     if model.links:
-        tension_vehicle = model.tether_force(s, snap.thrust, snap.moment)
-        on_last_node = model.anchor_force(s, nodes)
-        link_angles = model.link_angles(s).tolist()
+        nodes, angles, tension_vehicle, on_last_node = model.tether_observables(s, snap.thrust, snap.moment)
+        link_angles = angles.tolist()
     else:
+        nodes = model.node_positions(s)
         tension_vehicle = np.zeros(3)
         on_last_node = np.zeros(3)
         link_angles = []

@@ -29,7 +29,9 @@ def _warm(base: str) -> None:
             drum = ground_winch.GroundWinch(cfg, model)
             drum.warm_up(drum.initial_state(cfg, 1e-3), 1e-3)
         else:
-            model.step(world.initial_state(model, cfg), 1e-3, 25.0, np.zeros(3))
+            state = model.step(world.initial_state(model, cfg), 1e-3, 25.0, np.zeros(3))
+            if base == "fixed":  # what every truth sample calls: one kernel for every base
+                model.tether_observables(state, 25.0, np.zeros(3))
 
 
 def main() -> None:

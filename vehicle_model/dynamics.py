@@ -340,6 +340,57 @@ def _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, r
 
 
 @njit(cache=True)
+def tether_observables(y, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reeling, reel_rate,
+                       nodes, on_vehicle, on_last_node):
+    """What the ground truth reports of the tether, in one call: node positions (n+1, 3), the tether's
+    force on the vehicle (t_1 q_1 + s_1) and the anchor segment's force on the last node. Written into
+    the output arrays.
+
+    The same arithmetic, in the same order, as TetheredMulticopter.node_positions, tether_force and
+    anchor_force (numpy's cumulative sums first, then the vehicle's position added),
+    so every value is bit-identical to theirs; one call instead of some thirty numpy calls, which cost
+    more than the arithmetic when caches are cold between samples.
+    """
+    n = links.shape[0]
+    r, v, R, omega = y[0:3], y[3:6], y[6:15].reshape((3, 3)), y[15:18]
+    Q, W = y[18:18 + 3 * n].reshape((n, 3)), y[18 + 3 * n:18 + 6 * n].reshape((n, 3))
+    velocities = np.empty((n + 1, 3))
+    for a in range(3):
+        nodes[0, a] = r[a]
+        velocities[0, a] = v[a]
+        step_sum = rate_sum = 0.0
+        for i in range(n):
+            length = links[i, F.LINK_LENGTH]
+            if a == 0:
+                rel = W[i, 1] * Q[i, 2] - W[i, 2] * Q[i, 1]
+            elif a == 1:
+                rel = W[i, 2] * Q[i, 0] - W[i, 0] * Q[i, 2]
+            else:
+                rel = W[i, 0] * Q[i, 1] - W[i, 1] * Q[i, 0]
+            rel *= length
+            if reeling and i == n - 1:
+                rel += reel_rate * Q[i, a]
+            step = Q[i, a] * length
+            step_sum = step if i == 0 else step_sum + step  # numpy's cumsum starts from the first term
+            rate_sum = rel if i == 0 else rate_sum + rel
+            nodes[i + 1, a] = r[a] + step_sum
+            velocities[i + 1, a] = v[a] + rate_sum
+    work = make_work(n)
+    accel, d_omega, d_w, tension = np.empty((n + 1, 3)), np.empty(3), np.empty((n, 3)), np.empty(n)
+    rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work,
+          accel, d_omega, d_w, tension, reeling, reel_rate, 0.0, 0.0, 0.0)
+    shear = work[4]
+    for a in range(3):
+        on_vehicle[a] = tension[0] * Q[0, a] + shear[0, a]
+    force = np.zeros((n + 1, 3))
+    on_last_node[:] = 0.0
+    if scal[F.ANCHOR] != 0.0:
+        F.anchor_force(nodes, velocities, scal, force)
+        for a in range(3):
+            on_last_node[a] = force[n, a]
+
+
+@njit(cache=True)
 def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear):
     """One classical RK4 step of the flat state y (see state.py), then projection onto the manifold.
 

@@ -213,6 +213,23 @@ class TetheredMulticopter:
                 "link_angular_accelerations": d_w, "tensions": tension, "shear": shear,
                 "anchor_tension": anchor_tension}
 
+    def tether_observables(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(node_positions, link_angles, tether_force, anchor_force) of s, the same values bit for bit:
+        what the ground truth reports at every sample, where thirty-odd numpy calls with cold caches cost
+        far more than the arithmetic. Positions and forces come from one compiled call; the angles stay
+        numpy's (its arccos is its own SIMD code, which differs from libm's acos in the last bit)."""
+        n = self.links
+        if n == 0 or s.links != n:
+            return (self.node_positions(s), self.link_angles(s), self.tether_force(s, thrust, moment),
+                    self.anchor_force(s))
+        nodes, on_vehicle, on_last = np.empty((n + 1, 3)), np.empty(3), np.empty(3)
+        dynamics.tether_observables(
+            s.flat, float(thrust), np.zeros(3) if moment is None else np.asarray(moment, dtype=float),
+            self.wind_at(s.time), self._links, self.node_mass, self.scalars_at(s.time), self._J, self._J_inv,
+            self._gear, s.reeling, s.reel_rate, nodes, on_vehicle, on_last)
+        return nodes, self.link_angles(s), on_vehicle, on_last
+
     def tether_force(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None) -> np.ndarray:
         """Force the tether exerts on the vehicle (N, NED): t_1 q_1 + s_1; zeros without a tether."""
         if self.links == 0:
