@@ -176,10 +176,16 @@ def check_fleet(gcs: FleetGcs, zenoh: TruthCollector, spacing: float) -> None:
     # The autopilots' homes are GPS estimates (each with its own few decimetres of error).
     assert north == pytest.approx(0.0, abs=2.0) and east == pytest.approx(spacing, abs=2.0)
     # The servers' configured homes are exact: spaced along east, each in its place of the shared wind.
-    configs = {}
-    for reply in zenoh.session.get("tethersim/*/truth/config", timeout=10.0):
-        if reply.ok is not None:
-            configs[str(reply.ok.key_expr)] = json.loads(reply.ok.payload.to_bytes())["config"]
+    # Ask until both servers have answered: on a loaded machine the collector's peer session can learn
+    # of one server's queryable later than the other's (the truth samples below get the same 30 s).
+    configs: dict[str, dict] = {}
+    wanted = {"tethersim/drone1/truth/config", "tethersim/drone2/truth/config"}
+    deadline = time.monotonic() + 30.0
+    while not wanted <= set(configs) and time.monotonic() < deadline:
+        for reply in zenoh.session.get("tethersim/*/truth/config", timeout=5.0):
+            if reply.ok is not None:
+                configs[str(reply.ok.key_expr)] = json.loads(reply.ok.payload.to_bytes())["config"]
+    assert wanted <= set(configs), sorted(configs)
     first, second = configs["tethersim/drone1/truth/config"], configs["tethersim/drone2/truth/config"]
     north, east, _ = geo.to_local(second["home"]["latitude_deg"], second["home"]["longitude_deg"], 0.0,
                                   first["home"]["latitude_deg"], first["home"]["longitude_deg"], 0.0)
