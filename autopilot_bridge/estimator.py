@@ -148,18 +148,18 @@ class PositionFilter:
         self.initialised = True
 
     def predict(self, dt: float, accel_ned: np.ndarray, accel_noise: float, bias_noise: float) -> None:
-        F, _, Q = self._transition(dt, accel_noise, bias_noise)
+        F, Q = self._transition(dt, accel_noise, bias_noise)
         _kalman_predict(self.x, self.P, F, Q, accel_ned, dt)
 
     def _transition(self, dt: float, accel_noise: float, bias_noise: float) -> tuple:
-        """F, F^T and Q for one step; the sensor period hardly ever changes, so they are kept."""
+        """F and Q for one step; the sensor period hardly ever changes, so they are kept."""
         key = (dt, accel_noise, bias_noise)
         if self._cached_key != key:
             F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
             G = np.array([0.5 * dt * dt, dt, 0.0])
             Q = np.outer(G, G) * accel_noise**2
             Q[2, 2] += bias_noise**2 * dt
-            self._cached_key, self._cached = key, (F, F.T.copy(), Q)
+            self._cached_key, self._cached = key, (F, Q)
         return self._cached
 
     def correct(

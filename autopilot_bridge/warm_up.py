@@ -26,19 +26,16 @@ def warm_up(params: ParamTable | None = None) -> None:
     gains = control.Gains.from_params(params)
     level, zero = np.eye(3), np.zeros(3)
     control.attitude_commands(level, level, zero, np.array([0.0, 0.0, -20.0]), 0.1, gains)
-    control.attitude_moment(level, level, zero, 0.0, gains)
-    control.mix(20.0, zero, gains)
     accel, mag = np.array([0.0, 0.0, -9.8]), np.array([0.2, 0.0, 0.4])
     attitude = AttitudeFilter()
     attitude.update(0.004, zero, accel, mag, 9.8, 0.2, 0.1, 0.0, 0.0, zero)
-    attitude.update(0.004, zero, accel, None, 9.8, 0.2, 0.1, 0.0, 0.0, zero)
     position = PositionFilter()
     position.reset(zero, zero)
     position.predict(0.004, zero, 0.35, 0.001)
     position.correct(0, zero, np.ones(3))
     position.correct(0, np.array([0.0]), np.array([1.0]), slice(2, 3))
     observer = TetherObserver(params)
-    for airborne in (False, True, True):
+    for airborne in (False, True):  # on the ground, then in the air
         observer.update(0.004, np.full(4, 0.5), accel, level, airborne)
 
 
