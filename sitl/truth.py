@@ -117,14 +117,8 @@ def state_payload(
     """The truth/state message as a dict; see sitl/telemetry/schemas/truth_state.json."""
     s = snap.state
     roll, pitch, yaw = euler_from_rotation(s.attitude)
-    if model.links:
-        nodes, angles, tension_vehicle, on_last_node = model.tether_observables(s, snap.thrust, snap.moment)
-        link_angles = angles.tolist()
-    else:
-        nodes = model.node_positions(s)
-        tension_vehicle = np.zeros(3)
-        on_last_node = np.zeros(3)
-        link_angles = []
+    nodes, angles, tension_vehicle, on_last_node = model.tether_observables(s, snap.thrust, snap.moment)
+    link_angles = angles.tolist()  # [] and zero forces without a tether
     anchor = model.anchor_at(s.time)[0] if model.tether.anchor is not None else None
     return {
         "schema": SCHEMA,
