@@ -1,7 +1,7 @@
 """Compile (or load) every physics kernel the server steps with: `python -m sitl.warm_kernels`.
 
-On a fresh install numba's cache is empty and the kernels take about two and a half minutes of one
-core to compile. `make test` runs this once before the parallel pass: otherwise the two pytest workers
+On a fresh install numba's cache is empty and the kernels take about a minute of each of two cores to
+compile. `make test` runs this once before the parallel pass: otherwise the two pytest workers
 and the servers their tests start each compile the same kernels at the same time, and a start-up that
 waits for a server can run out of time. Each family: the fixed anchor (step and frame step), the
 winch's reeling tether, and both on a moving base.
@@ -35,7 +35,7 @@ def _warm(base: str) -> None:
 
 
 def main() -> None:
-    """The fixed and the moving base on two processes: each compiles kernels of its own (1.5 min each)."""
+    """The fixed and the moving base on two processes: each compiles kernels of its own (about 1 min each)."""
     start = time.perf_counter()
     with multiprocessing.get_context("fork").Pool(2) as pool:
         pool.map(_warm, ("fixed", "ship"))

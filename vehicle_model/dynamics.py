@@ -90,7 +90,11 @@ def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs
         tension[i] = (rhs[i] - following) / diag[i]
 
 
-@njit(cache=True, inline="always")
+# `rates` and `_rk4` are called, not inlined into their callers: numba's inlining copied (and re-typed)
+# each into every RK4 entry point and the truth's call, and a clean install spent ~170 s of one core
+# compiling them; as calls they compile once per flag combination (~55 s), with the same step time at
+# n = 20 and 100 (benchmarks/tether_step.py, interleaved) and the same arithmetic, bit for bit.
+@njit(cache=True)
 def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work,
           accel, d_omega, d_w, tension, reeling, reel_rate, reel_accel, density, drum_compliance):
     """Accelerations of the vehicle (accel row 0) and of every node, body angular acceleration, link
@@ -274,7 +278,7 @@ def _state_rates(y, dy, n, thrust, moment, wind, links, node_mass, scal, J, J_in
     return cos_t
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reeling, reel_accel,
          density, span_base, drag_per_length, drum, moving, track):
     """Classical RK4 of the flat state, then projection; the reeling variant also carries (l, l-dot)
