@@ -29,18 +29,25 @@ HOVER = ROOT / "scenarios" / "library" / "hover.toml"
 
 @pytest.fixture(scope="module")
 def two_hovers(tmp_path_factory) -> tuple[Path, Path, subprocess.CompletedProcess]:
-    """The hover twice: once from the command line (with plots), once through the Python API."""
+    """The hover twice at once (the serial pass leaves a core to each): once from the command line (with
+    plots), once through the Python API."""
     first = tmp_path_factory.mktemp("hover_cli")
-    proc = subprocess.run(
+    cli = subprocess.Popen(
         [sys.executable, "-m", "scenarios.cli", "scenario", "run", str(HOVER), "--out", str(first)],
         cwd=ROOT,
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
-        timeout=600,
     )
     second = tmp_path_factory.mktemp("hover_api")
-    run(Scenario.load(HOVER), second, progress=False, plots=False)
-    return first, second, proc
+    try:
+        run(Scenario.load(HOVER), second, progress=False, plots=False)
+        stdout, stderr = cli.communicate(timeout=600)
+    finally:
+        if cli.poll() is None:
+            cli.kill()
+            cli.communicate()
+    return first, second, subprocess.CompletedProcess(cli.args, cli.returncode, stdout, stderr)
 
 
 @pytest.mark.integration

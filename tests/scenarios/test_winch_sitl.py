@@ -45,9 +45,12 @@ def test_winch_climb_passes_in_sitl_with_winch_status_in_the_tlog(tmp_path: Path
 def test_ship_deck_hover_passes_in_sitl_with_the_base_in_the_tlog(tmp_path: Path) -> None:
     """On the stack the drone holds its place over the heaving deck; the ground station hears the winch
     (WINCH_STATUS) and the ship as a follow-me target (FOLLOW_TARGET from its own system id) at the
-    anchor the time series records."""
-    result = run(Scenario.load(ROOT / "scenarios" / "library" / "ship_deck_hover.toml"), tmp_path,
-                 mode="sitl", progress=False, plots=False)
+    anchor the time series records. The hold is cut to 15 s (of 30): the library scenario's own criteria
+    over its whole hold are test_direct_runs' subject; here the stack is."""
+    ship = Scenario.load(ROOT / "scenarios" / "library" / "ship_deck_hover.toml")
+    steps = [dict(step, duration=15.0) if step.get("name") == "hold" else dict(step)
+             for step in ship.data["steps"]]
+    result = run(ship.with_values({"steps": steps}), tmp_path, mode="sitl", progress=False, plots=False)
     failed = [f"{v.name}: {v.measured} vs {v.threshold}" for v in result.verdicts if not v.passed]
     assert result.passed, failed
 
