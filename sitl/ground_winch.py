@@ -172,9 +172,11 @@ class GroundWinch:
         winch.step(self.tether, self.drum, self.command, s, dt, 0.0, np.zeros(3))
 
     def model_of(self, s: State) -> TetheredMulticopter:
-        """The fixed-length model of the present cut (node positions, forces, shape for truth); the same
-        instant asked twice (the truth sample and the divergence ring) builds it once."""
-        key = (s.time, s.links, s.reel_length)
+        """The fixed-length model of the present cut (node positions, forces, shape for truth): a function
+        of the cut alone, so it is built again only when the cut changed (a drum that holds still keeps
+        one model; asked twice at one instant, by the truth sample and the divergence ring, it is built
+        once)."""
+        key = (s.links, s.reel_length)
         if self._cut is None or self._cut[0] != key:
             self._cut = (key, self.tether.model_of(s))
         return self._cut[1]

@@ -56,15 +56,10 @@ def _cross(a: tuple, b: tuple) -> tuple:
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def _at_lever_arm(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
-                  euler: np.ndarray, rate: np.ndarray, accel: np.ndarray, offset: np.ndarray) -> BaseSample:
-    """The point at `offset` (body FRD, m) on a base whose reference point and attitude move as given.
-
-    With R = Rz(heading) Ry(pitch) Rx(roll) and rho = R offset: v = p-dot + omega x rho and
-    a = p-ddot + alpha x rho + omega x (omega x rho), where omega = roll' e1'' + pitch' e2' + heading' e3
-    is the angular velocity in NED (e2' = Rz e2, e1'' = Rz Ry e1) and alpha its derivative. Scalar
-    arithmetic: this runs three times per RK4 step.
-    """
+def _turning_arm(euler: tuple, rate: tuple, offset: np.ndarray) -> tuple:
+    """rho = R offset and the base's angular velocity omega in NED, with R = Rz(heading) Ry(pitch)
+    Rx(roll) and omega = roll' e1'' + pitch' e2' + heading' e3 (e2' = Rz e2, e1'' = Rz Ry e1); also the
+    two axes and the heading's cosine and sine, which the acceleration reuses."""
     roll, pitch, heading = float(euler[0]), float(euler[1]), float(euler[2])
     droll, dpitch, dheading = float(rate[0]), float(rate[1]), float(rate[2])
     cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
@@ -78,6 +73,17 @@ def _at_lever_arm(position: np.ndarray, velocity: np.ndarray, acceleration: np.n
     omega = (droll * roll_axis[0] + dpitch * pitch_axis[0],
              droll * roll_axis[1] + dpitch * pitch_axis[1],
              droll * roll_axis[2] + dheading)
+    return rho, omega, roll_axis, pitch_axis, cy, sy
+
+
+def _at_lever_arm(position: tuple, velocity: tuple, acceleration: tuple, euler: tuple, rate: tuple,
+                  accel: tuple, offset: np.ndarray) -> BaseSample:
+    """The point at `offset` (body FRD, m) on a base whose reference point and attitude move as given:
+    v = p-dot + omega x rho and a = p-ddot + alpha x rho + omega x (omega x rho), alpha = d omega/dt
+    (rho, omega: `_turning_arm`). Scalar arithmetic: numpy's per-call cost exceeds these few products.
+    """
+    rho, omega, roll_axis, pitch_axis, cy, sy = _turning_arm(euler, rate, offset)
+    droll, dpitch, dheading = float(rate[0]), float(rate[1]), float(rate[2])
     turn = (dpitch * pitch_axis[0], dpitch * pitch_axis[1], dheading)  # what turns the roll axis
     roll_axis_rate = _cross(turn, roll_axis)
     pitch_axis_rate = (-dheading * cy, -dheading * sy, 0.0)  # heading' e3 x Rz e2
@@ -89,8 +95,18 @@ def _at_lever_arm(position: np.ndarray, velocity: np.ndarray, acceleration: np.n
     centripetal = _cross(omega, spin)
     swing = _cross(alpha, rho)
     turning = np.add(swing, centripetal)
-    return BaseSample(position + rho, velocity + spin, acceleration + turning,
+    return BaseSample(np.add(position, rho), np.add(velocity, spin), np.add(acceleration, turning),
                       np.array(euler, dtype=float), np.array(rate, dtype=float))
+
+
+def _anchor_row(position: tuple, velocity: tuple, euler: tuple, rate: tuple, offset: np.ndarray,
+                row: np.ndarray) -> None:
+    """`_at_lever_arm`'s position and velocity only, written into row (north, east, down, v_n, v_e, v_d):
+    what an RK4 stage reads, three times per step, without the acceleration and the sample object."""
+    rho, omega, _, _, _, _ = _turning_arm(euler, rate, offset)
+    spin = _cross(omega, rho)
+    row[0], row[1], row[2] = position[0] + rho[0], position[1] + rho[1], position[2] + rho[2]
+    row[3], row[4], row[5] = velocity[0] + spin[0], velocity[1] + spin[1], velocity[2] + spin[2]
 
 
 # ------------------------------------------------------------------ fixed and uniform
@@ -231,6 +247,15 @@ class Truck:
         return s_end + v_end * tau, v_end, 0.0
 
     def sample(self, t: float) -> BaseSample:
+        return _at_lever_arm(*self._reference(t), self.anchor_offset)
+
+    def anchor_row(self, t: float, row: np.ndarray) -> None:
+        position, velocity, _, euler, rate, _ = self._reference(t)
+        _anchor_row(position, velocity, euler, rate, self.anchor_offset, row)
+
+    def _reference(self, t: float) -> tuple:
+        """The road point's position, velocity, acceleration (NED) and the truck's Euler angles, their
+        rates and accelerations, at time t."""
         s, v, a = self.distance(t)
         pieces, lap = self._road
         laps, sigma = divmod(s, lap) if math.isfinite(lap) else (0.0, s)
@@ -243,9 +268,9 @@ class Truck:
         psi += laps * math.copysign(2.0 * math.pi, self.radius) if self.path != "line" else 0.0
         c, n = math.cos(psi), math.sin(psi)
         turn = v * v * kappa  # centripetal, along the normal (-sin psi, cos psi)
-        return _at_lever_arm(np.array([north, east, float(self.start[2])]), np.array([v * c, v * n, 0.0]),
-                             np.array([a * c - turn * n, a * n + turn * c, 0.0]), (0.0, 0.0, psi),
-                             (0.0, 0.0, v * kappa), (0.0, 0.0, a * kappa), self.anchor_offset)
+        return ((north, east, float(self.start[2])), (v * c, v * n, 0.0),
+                (a * c - turn * n, a * n + turn * c, 0.0), (0.0, 0.0, psi), (0.0, 0.0, v * kappa),
+                (0.0, 0.0, a * kappa))
 
 
 # ------------------------------------------------------------------ sea state and ship
@@ -403,6 +428,15 @@ class Ship:
         return {"heave": values[0:3], "pitch": values[3:6], "roll": values[6:9], "surge": values[9:12]}
 
     def sample(self, t: float) -> BaseSample:
+        return _at_lever_arm(*self._reference(t), self.anchor_offset)
+
+    def anchor_row(self, t: float, row: np.ndarray) -> None:
+        position, velocity, _, euler, rate, _ = self._reference(t)
+        _anchor_row(position, velocity, euler, rate, self.anchor_offset, row)
+
+    def _reference(self, t: float) -> tuple:
+        """The ship's reference point (position, velocity, acceleration, NED) and its Euler angles, their
+        rates and accelerations, at time t."""
         encounter, phase, matrix = self._table
         arg = phase - encounter * t
         heave, heave_rate, heave_accel, pitch, pitch_rate, pitch_accel, roll, roll_rate, roll_accel, \
@@ -410,11 +444,11 @@ class Ship:
         cy, sy = math.cos(self.heading), math.sin(self.heading)
         along, speed = self.speed * t + surge, self.speed + surge_rate
         start = self.start
-        position = np.array([start[0] + cy * along, start[1] + sy * along, start[2] - heave])
-        velocity = np.array([cy * speed, sy * speed, -heave_rate])
-        acceleration = np.array([cy * surge_accel, sy * surge_accel, -heave_accel])
-        return _at_lever_arm(position, velocity, acceleration, (roll, pitch, self.heading),
-                             (roll_rate, pitch_rate, 0.0), (roll_accel, pitch_accel, 0.0), self.anchor_offset)
+        position = (float(start[0]) + cy * along, float(start[1]) + sy * along, float(start[2]) - heave)
+        velocity = (cy * speed, sy * speed, -heave_rate)
+        acceleration = (cy * surge_accel, sy * surge_accel, -heave_accel)
+        return (position, velocity, acceleration, (roll, pitch, self.heading), (roll_rate, pitch_rate, 0.0),
+                (roll_accel, pitch_accel, 0.0))
 
 
 BaseMotion = FixedBase | UniformBase | Truck | Ship
@@ -425,7 +459,18 @@ def anchor_track(base: BaseMotion, t: float, dt: float) -> np.ndarray:
     of rows (north, east, down, v_north, v_east, v_down), what the compiled step reads at each stage."""
     track = np.empty((3, 6))
     for row, tau in enumerate((t, t + 0.5 * dt, t + dt)):
-        sample = base.sample(tau)
-        track[row, :3] = sample.position
-        track[row, 3:] = sample.velocity
+        anchor_point(base, tau, track[row])
     return track
+
+
+def anchor_point(base: BaseMotion, t: float, row: np.ndarray | None = None) -> np.ndarray:
+    """The anchor's (north, east, down, v_north, v_east, v_down) at time t, written into `row` (or a new
+    array): sample's position and velocity, bit for bit, without the acceleration it also works out."""
+    row = np.empty(6) if row is None else row
+    if isinstance(base, (Truck, Ship)):
+        base.anchor_row(t, row)
+    else:
+        sample = base.sample(t)
+        row[:3] = sample.position
+        row[3:] = sample.velocity
+    return row

@@ -9,7 +9,7 @@ import numpy as np
 
 from vehicle_model import dynamics
 from vehicle_model import forces as F
-from vehicle_model.base_motion import anchor_track
+from vehicle_model.base_motion import anchor_point, anchor_track
 from vehicle_model.joints import geometric_joint_energy, paper_joint_energy
 from vehicle_model.params import Environment, TetherParams, VehicleParams
 from vehicle_model.rotors import Rotors
@@ -97,8 +97,8 @@ class TetheredMulticopter:
     def anchor_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The anchor's position (m) and velocity (m/s), NED, at time t: on its base, or fixed."""
         if self.tether.moving_base:
-            sample = self.tether.base.sample(t)
-            return sample.position, sample.velocity
+            point = anchor_point(self.tether.base, t)
+            return point[:3], point[3:]
         return np.array(self.tether.anchor, dtype=float), np.zeros(3)
 
     def scalars_at(self, t: float) -> np.ndarray:
