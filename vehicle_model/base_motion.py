@@ -109,6 +109,24 @@ def _anchor_row(position: tuple, velocity: tuple, euler: tuple, rate: tuple, off
     row[3], row[4], row[5] = velocity[0] + spin[0], velocity[1] + spin[1], velocity[2] + spin[2]
 
 
+class _OnLeverArm:
+    """A base whose anchor sits at `anchor_offset` from a reference point that moves and turns: the
+    subclass gives `_reference(t)` (the point's motion and the Euler angles, as `_at_lever_arm` takes
+    them)."""
+
+    anchor_offset: np.ndarray
+
+    def _reference(self, t: float) -> tuple:
+        raise NotImplementedError
+
+    def sample(self, t: float) -> BaseSample:
+        return _at_lever_arm(*self._reference(t), self.anchor_offset)
+
+    def anchor_row(self, t: float, row: np.ndarray) -> None:
+        position, velocity, _, euler, rate, _ = self._reference(t)
+        _anchor_row(position, velocity, euler, rate, self.anchor_offset, row)
+
+
 # ------------------------------------------------------------------ fixed and uniform
 @dataclass(frozen=True)
 class FixedBase:
@@ -153,7 +171,7 @@ def _speed_phases(speed: float, accel: float, jerk: float) -> list[tuple[float, 
 
 
 @dataclass(frozen=True)
-class Truck:
+class Truck(_OnLeverArm):
     """A truck starting from rest and driving a straight road or a closed circuit at `speed`.
 
     Its speed follows a jerk-limited S-curve (constant jerk, then constant acceleration, then constant
@@ -245,13 +263,6 @@ class Truck:
                         a + j * tau)
             tau -= duration
         return s_end + v_end * tau, v_end, 0.0
-
-    def sample(self, t: float) -> BaseSample:
-        return _at_lever_arm(*self._reference(t), self.anchor_offset)
-
-    def anchor_row(self, t: float, row: np.ndarray) -> None:
-        position, velocity, _, euler, rate, _ = self._reference(t)
-        _anchor_row(position, velocity, euler, rate, self.anchor_offset, row)
 
     def _reference(self, t: float) -> tuple:
         """The road point's position, velocity, acceleration (NED) and the truck's Euler angles, their
@@ -368,7 +379,7 @@ def _hull_slope(u: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class Ship:
+class Ship(_OnLeverArm):
     """A ship steaming at `speed` on `heading` through `sea`, heaving, pitching, rolling and surging.
 
     The response amplitude operators are quasi-static and geometric: the hull follows the sea surface
@@ -427,13 +438,6 @@ class Ship:
         values = matrix @ np.concatenate([np.cos(arg), np.sin(arg)])
         return {"heave": values[0:3], "pitch": values[3:6], "roll": values[6:9], "surge": values[9:12]}
 
-    def sample(self, t: float) -> BaseSample:
-        return _at_lever_arm(*self._reference(t), self.anchor_offset)
-
-    def anchor_row(self, t: float, row: np.ndarray) -> None:
-        position, velocity, _, euler, rate, _ = self._reference(t)
-        _anchor_row(position, velocity, euler, rate, self.anchor_offset, row)
-
     def _reference(self, t: float) -> tuple:
         """The ship's reference point (position, velocity, acceleration, NED) and its Euler angles, their
         rates and accelerations, at time t."""
@@ -467,7 +471,7 @@ def anchor_point(base: BaseMotion, t: float, row: np.ndarray | None = None) -> n
     """The anchor's (north, east, down, v_north, v_east, v_down) at time t, written into `row` (or a new
     array): sample's position and velocity, bit for bit, without the acceleration it also works out."""
     row = np.empty(6) if row is None else row
-    if isinstance(base, (Truck, Ship)):
+    if isinstance(base, _OnLeverArm):
         base.anchor_row(t, row)
     else:
         sample = base.sample(t)
