@@ -10,6 +10,7 @@ the anchor force couples them to the tether and the energy balance.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,15 +110,15 @@ def _anchor_row(position: tuple, velocity: tuple, euler: tuple, rate: tuple, off
     row[3], row[4], row[5] = velocity[0] + spin[0], velocity[1] + spin[1], velocity[2] + spin[2]
 
 
-class _OnLeverArm:
-    """A base whose anchor sits at `anchor_offset` from a reference point that moves and turns: the
-    subclass gives `_reference(t)` (the point's motion and the Euler angles, as `_at_lever_arm` takes
-    them)."""
+class _OnLeverArm(ABC):
+    """A base whose anchor sits at `anchor_offset` from a reference point that moves and turns."""
 
     anchor_offset: np.ndarray
 
+    @abstractmethod
     def _reference(self, t: float) -> tuple:
-        raise NotImplementedError
+        """The reference point's position, velocity, acceleration (NED) and the base's Euler angles, their
+        rates and accelerations at time t, as `_at_lever_arm` takes them."""
 
     def sample(self, t: float) -> BaseSample:
         return _at_lever_arm(*self._reference(t), self.anchor_offset)
