@@ -32,22 +32,26 @@ def two_hovers(tmp_path_factory) -> tuple[Path, Path, subprocess.CompletedProces
     """The hover twice at once (the serial pass leaves a core to each): once from the command line (with
     plots), once through the Python API."""
     first = tmp_path_factory.mktemp("hover_cli")
-    cli = subprocess.Popen(
-        [sys.executable, "-m", "scenarios.cli", "scenario", "run", str(HOVER), "--out", str(first)],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    # Its output goes to files, not pipes: a full pipe nobody reads during the other run would stall
+    # the command-line runner, and with it the lockstep it gates.
+    out, err = first.parent / "hover_cli.stdout", first.parent / "hover_cli.stderr"
+    with out.open("w") as stdout, err.open("w") as stderr:
+        cli = subprocess.Popen(
+            [sys.executable, "-m", "scenarios.cli", "scenario", "run", str(HOVER), "--out", str(first)],
+            cwd=ROOT,
+            stdout=stdout,
+            stderr=stderr,
+        )
     second = tmp_path_factory.mktemp("hover_api")
     try:
         run(Scenario.load(HOVER), second, progress=False, plots=False)
-        stdout, stderr = cli.communicate(timeout=600)
+        cli.wait(timeout=600)
     finally:
         if cli.poll() is None:
             cli.kill()
-            cli.communicate()
-    return first, second, subprocess.CompletedProcess(cli.args, cli.returncode, stdout, stderr)
+            cli.wait()
+    finished = subprocess.CompletedProcess(cli.args, cli.returncode, out.read_text(), err.read_text())
+    return first, second, finished
 
 
 @pytest.mark.integration
