@@ -22,6 +22,7 @@ OK = 0
 NONFINITE_VEHICLE = 1
 NONFINITE_ATTITUDE = 2
 NONFINITE_TETHER = 3
+BAD_INPUT = 4  # dt not finite and > 0, or a thrust, moment or reel acceleration not finite
 
 
 @njit(cache=True, inline="always")
@@ -94,7 +95,12 @@ def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs
 # each into every RK4 entry point and the truth's call, and a clean install spent ~170 s of one core
 # compiling them; as calls they compile once per flag combination (~55 s), with the same step time at
 # n = 20 and 100 (benchmarks/tether_step.py, interleaved) and the same arithmetic, bit for bit.
-@njit(cache=True)
+#
+# `rates` and `_step_into` allocate nothing, and are compiled without numba's reference counting
+# (`_nrt=False`): every array a function takes or makes a view of is otherwise counted in and out with
+# an atomic increment and decrement, ~17 % of a step at n = 20 (perf; docs/architecture.md). numba
+# refuses to compile an allocation in such a function, so the rule cannot be broken silently.
+@njit(cache=True, _nrt=False)
 def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work,
           accel, d_omega, d_w, tension, reeling, reel_rate, reel_accel, density, drum_compliance):
     """Accelerations of the vehicle (accel row 0) and of every node, body angular acceleration, link
@@ -193,12 +199,48 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
     return worst_cos, anchor_tension
 
 
+@njit(cache=True, inline="always")
+def work_size(n):
+    """Floats in the scratch of `rates` for n links (see `_carve_work`)."""
+    return 24 * n + 18
+
+
+@njit(cache=True, inline="always")
+def _carve_work(buffer, n):
+    """The scratch arrays of `rates`, in the order it unpacks them, as views into one buffer of
+    work_size(n) floats: pos, vel, force (n+1, 3); tau, shear (n, 3); lower, diag, upper, rhs, polar,
+    polar_rate (n,); axis (n, 3); body_moment, root_moment, scratch (3,)."""
+    rows = 3 * (n + 1)
+    pos = buffer[0:rows].reshape((n + 1, 3))
+    vel = buffer[rows:2 * rows].reshape((n + 1, 3))
+    force = buffer[2 * rows:3 * rows].reshape((n + 1, 3))
+    at = 3 * rows
+    tau = buffer[at:at + 3 * n].reshape((n, 3))
+    shear = buffer[at + 3 * n:at + 6 * n].reshape((n, 3))
+    at += 6 * n
+    lower = buffer[at:at + n]
+    diag = buffer[at + n:at + 2 * n]
+    upper = buffer[at + 2 * n:at + 3 * n]
+    rhs = buffer[at + 3 * n:at + 4 * n]
+    polar = buffer[at + 4 * n:at + 5 * n]
+    polar_rate = buffer[at + 5 * n:at + 6 * n]
+    at += 6 * n
+    axis = buffer[at:at + 3 * n].reshape((n, 3))
+    at += 3 * n
+    return (pos, vel, force, tau, shear, lower, diag, upper, rhs, polar, polar_rate, axis,
+            buffer[at:at + 3], buffer[at + 3:at + 6], buffer[at + 6:at + 9])
+
+
 @njit(cache=True)
 def make_work(n):
-    """Scratch arrays for `rates` (n links): allocated once per RK4 step, shared by its four stages."""
-    return (np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n, 3)),
-            np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
-            np.zeros(n), np.zeros((n, 3)), np.zeros(3), np.zeros(3), np.zeros(3))
+    """Scratch arrays for `rates` (n links), zeroed, in one allocation."""
+    return _carve_work(np.zeros(work_size(n)), n)
+
+
+@njit(cache=True, inline="always")
+def _copy_into(source, out):
+    for i in range(source.shape[0]):
+        out[i] = source[i]
 
 
 @njit(cache=True, inline="always")
@@ -221,10 +263,11 @@ def _link_rate(Q, W, out):
 
 
 @njit(cache=True, inline="always")
-def project(R, Q, W):
-    """Back onto the manifold: R to SO(3) (two Newton polar steps), |q_i| = 1, w_i . q_i = 0."""
-    RtR = np.empty((3, 3))
-    Rn = np.empty((3, 3))
+def project(R, Q, W, scratch):
+    """Back onto the manifold: R to SO(3) (two Newton polar steps), |q_i| = 1, w_i . q_i = 0.
+    `scratch` holds 18 floats."""
+    RtR = scratch[0:9].reshape((3, 3))
+    Rn = scratch[9:18].reshape((3, 3))
     for _ in range(2):
         # R <- R (3 I - R^T R) / 2 converges quadratically to the nearest rotation.
         for a in range(3):
@@ -258,11 +301,12 @@ def _views(y, n):
 
 
 @njit(cache=True, inline="always")
-def _state_rates(y, dy, n, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work, accel,
-                 tension, reeling, reel_accel, density, drum_compliance):
-    """dy/dt for the flat state: (v, a_0, R hat(Omega), dOmega/dt, w x q, dw/dt[, l-dot, l-ddot])."""
-    r, v, R, omega, Q, W = _views(y, n)
-    _, _, dR, d_omega, dQ, d_w = _views(dy, n)
+def _state_rates(y, dy, views, rate_views, n, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
+                 work, accel, tension, reeling, reel_accel, density, drum_compliance):
+    """dy/dt for the flat state: (v, a_0, R hat(Omega), dOmega/dt, w x q, dw/dt[, l-dot, l-ddot]);
+    `views` and `rate_views` are `_views` of y and dy."""
+    r, v, R, omega, Q, W = views
+    _, _, dR, d_omega, dQ, d_w = rate_views
     reel_rate = y[18 + 6 * n + 1] if reeling else 0.0
     cos_t, _ = rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
                      work, accel, d_omega, d_w, tension, reeling, reel_rate, reel_accel, density,
@@ -278,42 +322,45 @@ def _state_rates(y, dy, n, thrust, moment, wind, links, node_mass, scal, J, J_in
     return cos_t
 
 
-@njit(cache=True)
-def _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reeling, reel_accel,
-         density, span_base, drag_per_length, drum, moving, track):
-    """Classical RK4 of the flat state, then projection; the reeling variant also carries (l, l-dot)
-    in the last two entries and sets the last link's length, drag and inboard mass at every stage.
+@njit(cache=True, inline="always")
+def step_buffer_size(size, n):
+    """Floats of scratch one RK4 step of a flat state of `size` (n links) works in (see `_step_into`)."""
+    return 2 * size + 4 * n + 3 + work_size(n) + 18
 
-    drum = (inertia at l = 0, inertia lost per metre of l, radius, motor torque, viscous drag): when its
-    first entry is > 0, l-ddot comes from the drum, I(l) l-ddot / r = r t_n + torque - drag l-dot / r,
-    instead of `reel_accel` (docs/physics.md, section 9).
 
-    When `moving`, the anchor rides a base: `track` rows 0, 1, 2 are its (position, velocity) at the
-    stage times t, t + dt/2, t + dt (base_motion.anchor_track), set into a copy of the scalars at each
-    stage (docs/physics.md, section 10).
+@njit(cache=True, _nrt=False)
+def _step_into(y0, y1, buffer, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reeling,
+               reel_accel, density, span_base, drag_per_length, drum, moving, track):
+    """`_rk4` in the arrays it is given: the new state into y1 (not y0), every intermediate in `buffer`
+    (step_buffer_size floats). Allocation-free (see the note above `rates`). Returns (status, index).
     """
     size = y0.shape[0]
     n = (size - 18) // 6
+    if not (dt > 0.0 and math.isfinite(dt) and math.isfinite(thrust) and math.isfinite(reel_accel)
+            and math.isfinite(moment[0]) and math.isfinite(moment[1]) and math.isfinite(moment[2])):
+        _copy_into(y0, y1)
+        return BAD_INPUT, -1
     # A state that arrives broken is named as it is: one step later the NaN is everywhere.
     r0, v0, R0, o0, Q0, W0 = _views(y0, n)
     status, index = check_finite(r0, v0, R0, o0, Q0, W0)
     if status == OK and reeling and not (math.isfinite(y0[size - 2]) and math.isfinite(y0[size - 1])):
         status, index = NONFINITE_TETHER, n - 1
+    _copy_into(y0, y1)
     if status != OK:
-        return y0.copy(), status, index
-    if reeling:  # the last link's row and node n-1's mass follow l(t): work on copies
-        links = links.copy()
-        node_mass = node_mass.copy()
-    work = make_work(n)
-    accel = np.empty((n + 1, 3))
-    tension = np.empty(n)
-    k = np.empty(size)
-    stage_y = y0.copy()
-    y1 = y0.copy()
+        return status, index
+    stage_y = buffer[0:size]
+    k = buffer[size:2 * size]
+    at = 2 * size
+    accel = buffer[at:at + 3 * (n + 1)].reshape((n + 1, 3))
+    tension = buffer[at + 3 * (n + 1):at + 4 * n + 3]
+    at += 4 * n + 3
+    work = _carve_work(buffer[at:at + work_size(n)], n)
+    projection_scratch = buffer[at + work_size(n):at + work_size(n) + 18]
+    _copy_into(y0, stage_y)
+    stage_views = _views(stage_y, n)
+    rate_views = _views(k, n)
     known_accel = reel_accel
     compliance = 0.0
-    if moving:
-        scal = scal.copy()
     for stage in range(4):
         if moving:
             row = 0 if stage == 0 else (1 if stage < 3 else 2)
@@ -329,8 +376,8 @@ def _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, r
                 inertia = drum[0] - drum[1] * length
                 compliance = drum[2] * drum[2] / inertia
                 known_accel = (drum[2] * drum[3] - drum[4] * stage_y[size - 1]) / inertia
-        _state_rates(stage_y, k, n, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, work,
-                     accel, tension, reeling, known_accel, density, compliance)
+        _state_rates(stage_y, k, stage_views, rate_views, n, thrust, moment, wind, links, node_mass, scal,
+                     J, J_inv, gear, work, accel, tension, reeling, known_accel, density, compliance)
         weight = dt / 6.0 if stage == 0 or stage == 3 else dt / 3.0
         h = 0.5 * dt if stage < 2 else dt
         for i in range(size):
@@ -339,8 +386,38 @@ def _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, r
     r_n, v_n, R_n, o_n, Q_n, W_n = _views(y1, n)
     status, index = check_finite(r_n, v_n, R_n, o_n, Q_n, W_n)
     if status == OK:
-        project(R_n, Q_n, W_n)
-    return y1, status, index
+        project(R_n, Q_n, W_n, projection_scratch)
+    return status, index
+
+
+@njit(cache=True)
+def _rk4(y0, y1, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reeling, reel_accel,
+         density, span_base, drag_per_length, drum, moving, track):
+    """Classical RK4 of the flat state, then projection; the reeling variant also carries (l, l-dot)
+    in the last two entries and sets the last link's length, drag and inboard mass at every stage.
+
+    drum = (inertia at l = 0, inertia lost per metre of l, radius, motor torque, viscous drag): when its
+    first entry is > 0, l-ddot comes from the drum, I(l) l-ddot / r = r t_n + torque - drag l-dot / r,
+    instead of `reel_accel` (docs/physics.md, section 9).
+
+    When `moving`, the anchor rides a base: `track` rows 0, 1, 2 are its (position, velocity) at the
+    stage times t, t + dt/2, t + dt (base_motion.anchor_track), set into a copy of the scalars at each
+    stage (docs/physics.md, section 10).
+
+    The new state goes into y1 (a buffer other than y0: y0 itself when a status other than OK says the
+    step was not taken, the unprojected result when the step left the finite numbers); returns (status,
+    index). This function makes the step's only allocations; `_step_into` does the arithmetic.
+    """
+    size = y0.shape[0]
+    n = (size - 18) // 6
+    if reeling:  # the last link's row and node n-1's mass follow l(t): work on copies
+        links = links.copy()
+        node_mass = node_mass.copy()
+    if moving:
+        scal = scal.copy()
+    return _step_into(y0, y1, np.zeros(step_buffer_size(size, n)), dt, thrust, moment, wind, links,
+                      node_mass, scal, J, J_inv, gear, reeling, reel_accel, density, span_base,
+                      drag_per_length, drum, moving, track)
 
 
 @njit(cache=True)
@@ -394,63 +471,75 @@ def tether_observables(y, thrust, moment, wind, links, node_mass, scal, J, J_inv
             on_last_node[a] = force[n, a]
 
 
+# The entry points write the new state into `out` (and return the status codes) rather than return a
+# new array: numba boxing an array it allocated into a numpy object costs about 1 us a call, more than
+# Python allocating it (np.empty, 0.2 us).
 @njit(cache=True)
-def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear):
+def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, out):
     """One classical RK4 step of the flat state y (see state.py), then projection onto the manifold.
 
-    Returns the new flat state, a status code and the index it concerns.
+    Writes the new flat state into `out` (y0's shape, not y0 itself; see `_rk4` for what it holds when
+    the status is not OK) and returns (status code, the index it concerns).
     """
-    return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, False, 0.0, 0.0,
+    return _rk4(y0, out, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, False, 0.0, 0.0,
                 0.0, 0.0, np.zeros(5), False, np.zeros((3, 6)))
 
 
 @njit(cache=True)
 def rk4_frame(y0, dt, commands, speeds, alpha, alpha_down, max_thrust, health, allocation, winds, links,
-              node_mass, scal, J, J_inv, gear):
+              node_mass, scal, J, J_inv, gear, out, speeds_out, wrench_out):
     """A sensor frame in one call: for each row of `winds` (one per step), the rotor lag one step on
     toward `commands`, their wrench, then rk4_step with it; the same arithmetic as the loop of
     Rotors.step, Rotors.wrench and rk4_step it replaces, without a Python round trip per step.
 
-    Returns (state, speeds, wrench, status, index, steps taken); the state and speeds are those of the
-    last step taken (a status other than OK stops the frame there).
+    Writes the state, the rotor speeds and the wrench (thrust, moment) of the last step taken into
+    `out`, `speeds_out` and `wrench_out` (a status other than OK stops the frame there) and returns
+    (status, index, steps taken).
     """
     y = y0
     w = np.zeros(4)
+    status, index, taken = OK, -1, winds.shape[0]
     for k in range(winds.shape[0]):
         speeds = lagged_speeds(commands, speeds, alpha, alpha_down)
         w = rotor_wrench(speeds, max_thrust, health, allocation)
-        y, status, index = _rk4(y, dt, w[0], w[1:4].copy(), winds[k], links, node_mass, scal, J, J_inv,
-                                gear, False, 0.0, 0.0, 0.0, 0.0, np.zeros(5), False, np.zeros((3, 6)))
+        following = np.empty(y0.shape[0])
+        status, index = _rk4(y, following, dt, w[0], w[1:4].copy(), winds[k], links, node_mass, scal, J,
+                             J_inv, gear, False, 0.0, 0.0, 0.0, 0.0, np.zeros(5), False, np.zeros((3, 6)))
+        y = following
         if status != OK:
-            return y, speeds, w, status, index, k + 1
-    return y, speeds, w, OK, -1, winds.shape[0]
+            taken = k + 1
+            break
+    _copy_into(y, out)
+    _copy_into(speeds, speeds_out)
+    _copy_into(w, wrench_out)
+    return status, index, taken
 
 
 @njit(cache=True)
-def rk4_step_moving(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, track):
+def rk4_step_moving(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, track, out):
     """rk4_step with the anchor on a moving base: `track` (3, 6) is its position and velocity at the
     stage times t, t + dt/2, t + dt (vehicle_model.base_motion.anchor_track)."""
-    return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, False, 0.0, 0.0,
+    return _rk4(y0, out, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, False, 0.0, 0.0,
                 0.0, 0.0, np.zeros(5), True, track)
 
 
 @njit(cache=True)
 def rk4_step_reeling(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, reel_accel,
-                     density, span_base, drag_per_length, drum):
+                     density, span_base, drag_per_length, drum, out):
     """One RK4 step with the last link paid out or reeled in: y ends with (l, l-dot) and l-ddot =
     `reel_accel` is held over the step, or comes from the `drum` (see _rk4). Node n-1 has mass
     span_base + density l, the last link the drag drag_per_length l (docs/physics.md, section 8). Same
-    returns as rk4_step.
+    output and returns as rk4_step.
     """
-    return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, True, reel_accel,
+    return _rk4(y0, out, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, True, reel_accel,
                 density, span_base, drag_per_length, drum, False, np.zeros((3, 6)))
 
 
 @njit(cache=True)
 def rk4_step_reeling_moving(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
-                            reel_accel, density, span_base, drag_per_length, drum, track):
+                            reel_accel, density, span_base, drag_per_length, drum, track, out):
     """rk4_step_reeling with the drum on a moving base (`track` as in rk4_step_moving)."""
-    return _rk4(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, True, reel_accel,
+    return _rk4(y0, out, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, True, reel_accel,
                 density, span_base, drag_per_length, drum, True, track)
 
 

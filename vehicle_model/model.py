@@ -13,7 +13,7 @@ from vehicle_model.base_motion import anchor_point, anchor_track
 from vehicle_model.joints import geometric_joint_energy, paper_joint_energy
 from vehicle_model.params import Environment, TetherParams, VehicleParams
 from vehicle_model.rotors import Rotors
-from vehicle_model.state import State
+from vehicle_model.state import State, flat_size
 
 _STATUS_TEXT = {
     dynamics.NONFINITE_VEHICLE: "vehicle position or velocity is not finite (axis {index})",
@@ -25,6 +25,19 @@ _STATUS_TEXT = {
 def diverged(status: int, index: int, time: float) -> SimulationDiverged:
     """The error for a kernel status code (dynamics.OK excluded)."""
     return SimulationDiverged(_STATUS_TEXT[status].format(index=index, link=index + 1), time)
+
+
+_FLOAT = np.dtype(np.float64)  # numpy's one native float64 descriptor: `is` tests it in a step's time
+
+
+def _as_moment(moment: np.ndarray | None) -> np.ndarray:
+    """A body moment as the kernels take it: a float 3-vector (a fresh zero one for None)."""
+    if moment is None:
+        return np.zeros(3)
+    array = np.asarray(moment, dtype=float)
+    if array.shape != (3,):
+        raise ValueError(f"moment must be a 3-vector (N m, body axes), got shape {array.shape}")
+    return array
 
 
 class SimulationDiverged(RuntimeError):
@@ -58,6 +71,10 @@ class TetheredMulticopter:
         self._gear = np.ascontiguousarray(self.vehicle.gear_points, dtype=float)
         self._work = dynamics.make_work(n)  # scratch for accelerations()
         self._steady_wind = self.environment.wind.velocity(0.0) if self.environment.wind.is_steady else None
+        self._flat_size = flat_size(n)
+        # What every step kernel takes after the state and the inputs, in its order.
+        self._constants = (self._links, self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
+        self._moving_base = self.tether.moving_base
 
     # ----------------------------------------------------------------- packing for the kernels
     def _pack_links(self) -> np.ndarray:
@@ -126,28 +143,36 @@ class TetheredMulticopter:
         The wind is sampled once per step, at its midpoint. Raises SimulationDiverged when the new
         state is not finite.
         """
-        moment = np.zeros(3) if moment is None else np.asarray(moment, dtype=float)
-        if not (math.isfinite(thrust) and math.isfinite(dt) and dt > 0.0 and moment.shape == (3,)
-                and math.isfinite(moment[0]) and math.isfinite(moment[1]) and math.isfinite(moment[2])):
-            raise ValueError(f"step needs a finite dt > 0, thrust and 3-vector moment; got dt={dt!r}, "
-                             f"thrust={thrust!r}, moment={moment!r}")
-        wind = self.wind_at(s.time + 0.5 * dt)
-        if s.links != self.links:
-            raise ValueError(f"state has {s.links} links, the model {self.links}")
-        if s.reeling:
-            raise ValueError("a reeling state (last link of varying length) steps with ReelingTether.step")
-        if self.tether.moving_base:  # the anchor follows its base at every stage
-            y, status, index = dynamics.rk4_step_moving(
-                s.flat, float(dt), float(thrust), moment, wind, self._links, self.node_mass, self._scalars,
-                self._J, self._J_inv, self._gear, anchor_track(self.tether.base, s.time, float(dt)))
+        # The hot path of a user's loop: the kernel checks that dt, thrust and moment are finite (a
+        # BAD_INPUT status), so Python checks only what would make it read the wrong memory.
+        if moment is None or type(moment) is not np.ndarray or moment.dtype is not _FLOAT \
+                or moment.shape != (3,):
+            moment = _as_moment(moment)
+        y0 = s.flat
+        if y0.shape[0] != self._flat_size:
+            raise self._unsteppable(s)
+        dt = float(dt)
+        out = np.empty(self._flat_size)
+        wind = self._steady_wind if self._steady_wind is not None else self.wind_at(s.time + 0.5 * dt)
+        if self._moving_base:  # the anchor follows its base at every stage
+            status, index = dynamics.rk4_step_moving(
+                y0, dt, float(thrust), moment, wind, *self._constants,
+                anchor_track(self.tether.base, s.time, dt), out)
         else:
-            y, status, index = dynamics.rk4_step(
-                s.flat, float(dt), float(thrust), moment, wind, self._links,
-                self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
+            status, index = dynamics.rk4_step(y0, dt, float(thrust), moment, wind, *self._constants, out)
         time = s.time + dt
         if status != dynamics.OK:
+            if status == dynamics.BAD_INPUT:
+                raise ValueError(f"step needs a finite dt > 0, thrust and 3-vector moment; got dt={dt!r}, "
+                                 f"thrust={thrust!r}, moment={moment!r}")
             raise diverged(status, index, time)
-        return State.from_flat(y, self.links, time)
+        return State.from_flat(out, self.links, time)
+
+    def _unsteppable(self, s: State) -> ValueError:
+        """Why `step` refuses a state whose flat vector is not this model's size."""
+        if s.reeling:
+            return ValueError("a reeling state (last link of varying length) steps with ReelingTether.step")
+        return ValueError(f"state has {s.links} links, the model {self.links}")
 
     def step_frame(self, s: State, dt: float, steps: int, rotors: Rotors, commands: np.ndarray,
                    step: Callable[[State, float, float, np.ndarray], State] | None = None,
@@ -181,13 +206,14 @@ class TetheredMulticopter:
         winds = np.array([self.wind_at(t + 0.5 * dt) for t in times[:-1]])
         alpha, alpha_down = rotors.lag(dt)
         max_thrust, health, allocation = rotors.kernel_arguments()
-        y, speeds, w, status, index, taken = dynamics.rk4_frame(
+        out, speeds, wrench = np.empty(self._flat_size), np.empty(rotors.speeds.shape[0]), np.empty(4)
+        status, index, taken = dynamics.rk4_frame(
             s.flat, dt, commands, rotors.speeds, alpha, alpha_down, max_thrust, health, allocation, winds,
-            self._links, self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
+            self._links, self.node_mass, self._scalars, self._J, self._J_inv, self._gear, out, speeds, wrench)
         rotors.speeds = speeds
         if status != dynamics.OK:
             raise diverged(status, index, times[taken])
-        return State.from_flat(y, self.links, times[-1]), float(w[0]), w[1:4].copy()
+        return State.from_flat(out, self.links, times[-1]), float(wrench[0]), wrench[1:4]
 
     def accelerations(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
                       reel_acceleration: float = 0.0, density: float = 0.0,

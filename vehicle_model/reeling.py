@@ -237,14 +237,15 @@ class ReelingTether:
                 m._scalars, m._J, m._J_inv, m._gear, float(reel_acceleration), self.reel.linear_density,
                 self.span_base(n), self._drag_per_length, _NO_DRUM if drum is None else drum)
         track = m.anchor_track(s.time, float(dt))  # the drum on a moving base (base_motion)
+        out = np.empty_like(s.flat)
         if track is None:
-            y, status, index = dynamics.rk4_step_reeling(*args)
+            status, index = dynamics.rk4_step_reeling(*args, out)
         else:
-            y, status, index = dynamics.rk4_step_reeling_moving(*args, track)
+            status, index = dynamics.rk4_step_reeling_moving(*args, track, out)
         time = s.time + dt
         if status != dynamics.OK:
             raise diverged(status, index, time)
-        return self.remesh(State.from_flat(y, n, time))
+        return self.remesh(State.from_flat(out, n, time))
 
     def remesh(self, s: State) -> State:
         """Split or merge the last link when its length left its bounds; otherwise s itself."""

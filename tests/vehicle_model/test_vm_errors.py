@@ -59,6 +59,29 @@ def test_divergence_during_a_run_is_reported() -> None:
     assert caught.value.time > 0.0
 
 
+@pytest.mark.parametrize(("dt", "thrust", "moment"), [
+    (0.001, float("nan"), None),
+    (0.001, 10.0, [0.0, float("inf"), 0.0]),
+    (0.0, 10.0, None),
+    (float("nan"), 10.0, None),
+    (-0.001, 10.0, None),
+])
+def test_a_step_with_non_finite_inputs_is_refused_and_the_state_kept(model, dt, thrust, moment) -> None:
+    """The compiled step checks its inputs (model.step leaves that to it): a clear ValueError, and the
+    state passed in is untouched."""
+    s = _hanging(model)
+    before = s.flat.copy()
+    with pytest.raises(ValueError, match="finite dt > 0, thrust and 3-vector moment"):
+        model.step(s, dt, thrust, moment)
+    assert np.array_equal(s.flat, before)
+    assert np.isfinite(model.step(s, 0.001, 10.0).flat).all()  # and the model steps on
+
+
+def test_a_moment_that_is_not_a_3_vector_is_refused(model) -> None:
+    with pytest.raises(ValueError, match="3-vector"):
+        model.step(_hanging(model), 0.001, 10.0, np.zeros(4))
+
+
 @pytest.mark.parametrize("links", [2, 5])
 def test_state_with_another_number_of_links_is_refused(model, links) -> None:
     """The compiled kernels do not bounds-check, so a mismatch must be caught before them (it used to

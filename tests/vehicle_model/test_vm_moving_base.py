@@ -225,9 +225,10 @@ def _final(model: TetheredMulticopter, s: State, dt: float, held: bool = False) 
     for _ in range(round(0.5 / dt)):
         if held:  # the anchor held at its start-of-step place and velocity over the step
             track = np.tile(anchor_track(model.tether.base, s.time, dt)[0], (3, 1))
-            y, status, _ = dynamics.rk4_step_moving(s.flat, dt, 0.0, np.zeros(3), model.wind_at(s.time),
-                                                    model._links, model.node_mass, model._scalars, model._J,
-                                                    model._J_inv, model._gear, track)
+            y = np.empty_like(s.flat)
+            status, _ = dynamics.rk4_step_moving(s.flat, dt, 0.0, np.zeros(3), model.wind_at(s.time),
+                                                 model._links, model.node_mass, model._scalars, model._J,
+                                                 model._J_inv, model._gear, track, y)
             assert status == dynamics.OK
             s = State.from_flat(y, model.links, s.time + dt)
         else:
