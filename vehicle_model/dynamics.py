@@ -474,15 +474,22 @@ def tether_observables(y, thrust, moment, wind, links, node_mass, scal, J, J_inv
 # The entry points write the new state into `out` (and return the status codes) rather than return a
 # new array: numba boxing an array it allocated into a numpy object costs about 1 us a call, more than
 # Python allocating it (np.empty, 0.2 us).
-@njit(cache=True)
-def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, out):
+@njit(cache=True, _nrt=False)
+def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, out, buffer):
     """One classical RK4 step of the flat state y (see state.py), then projection onto the manifold.
 
     Writes the new flat state into `out` (y0's shape, not y0 itself; see `_rk4` for what it holds when
-    the status is not OK) and returns (status code, the index it concerns).
+    the status is not OK) and returns (status code, the index it concerns). `buffer` is the step's
+    scratch, step_buffer_size(y0.shape[0], n) floats or more (BAD_INPUT if fewer): the caller gives
+    it, so that this entry point, the one a Python loop calls, runs without numba's reference counting
+    from its arguments on (a third of its call overhead; see the note above `rates`).
     """
-    return _rk4(y0, out, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear, False, 0.0, 0.0,
-                0.0, 0.0, np.zeros(5), False, np.zeros((3, 6)))
+    size = y0.shape[0]
+    if buffer.shape[0] < step_buffer_size(size, (size - 18) // 6) or out.shape[0] != size:
+        return BAD_INPUT, -1
+    # drum and track are not read on a fixed base without reeling: views of the buffer stand in.
+    return _step_into(y0, out, buffer, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
+                      False, 0.0, 0.0, 0.0, 0.0, buffer[0:5], False, buffer[0:18].reshape((3, 6)))
 
 
 @njit(cache=True)

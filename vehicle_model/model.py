@@ -72,6 +72,7 @@ class TetheredMulticopter:
         self._work = dynamics.make_work(n)  # scratch for accelerations()
         self._steady_wind = self.environment.wind.velocity(0.0) if self.environment.wind.is_steady else None
         self._flat_size = flat_size(n)
+        self._step_buffer_size = int(dynamics.step_buffer_size(self._flat_size, n))
         # What every step kernel takes after the state and the inputs, in its order.
         self._constants = (self._links, self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
         self._moving_base = self.tether.moving_base
@@ -159,7 +160,8 @@ class TetheredMulticopter:
                 y0, dt, float(thrust), moment, wind, *self._constants,
                 anchor_track(self.tether.base, s.time, dt), out)
         else:
-            status, index = dynamics.rk4_step(y0, dt, float(thrust), moment, wind, *self._constants, out)
+            status, index = dynamics.rk4_step(y0, dt, float(thrust), moment, wind, *self._constants, out,
+                                              np.empty(self._step_buffer_size))
         time = s.time + dt
         if status != dynamics.OK:
             if status == dynamics.BAD_INPUT:
