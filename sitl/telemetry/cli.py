@@ -322,19 +322,20 @@ def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
     if not samples:
         raise SystemExit(f"error: no samples in {path}")
     published = 0
+    renamed = [(t, rename_vehicle(key, args.vehicle), payload) for t, key, payload in samples]
     with zenoh_session(args) as session:
-        publishers: dict[str, Any] = {}
+        # Every publisher before the clock starts: declaring one as its key first comes up would hold
+        # the samples behind it and then send them in a burst, off the recording's timing.
+        publishers: dict[str, Any] = {key: session.declare_publisher(key)
+                                      for key in dict.fromkeys(key for _, key, _ in renamed)}
         time.sleep(args.warmup)  # let subscribers' declarations reach us, else the first samples are lost
         for _ in range(args.loop or 1):
-            t0, start = samples[0][0], time.monotonic()
-            for t, key, payload in samples:
+            t0, start = renamed[0][0], time.monotonic()
+            for t, key, payload in renamed:
                 if args.speed > 0:
                     wait = start + (t - t0) / args.speed - time.monotonic()
                     if wait > 0:
                         time.sleep(wait)
-                key = rename_vehicle(key, args.vehicle)
-                if key not in publishers:
-                    publishers[key] = session.declare_publisher(key)
                 publishers[key].put(payload)
                 published += 1
         for publisher in publishers.values():
