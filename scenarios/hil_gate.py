@@ -9,6 +9,12 @@ passing on the HIL_SENSOR of time t, lets the runner look at the truth of time t
 timeline asks for (a command, waiting for its acknowledgement; a fault, waiting for the server to
 queue it). Commands thus act between two known frames, whatever the timing. Nothing is changed on
 the wire; HIL_ACTUATOR_CONTROLS are read on the way back for the armed flag.
+
+The gate is on the lockstep's serial path (server -> gate -> autopilot and back), so it frames the
+hot messages with mavlink_wire's HotParser, as the autopilot does (the same messages and bytes as
+pymavlink's parser, a fraction of its time), and passes on what one read brought in one send,
+flushed before the runner acts on a frame, so that the autopilot receives everything in the order
+and at the moments it did message by message.
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_wire import HotParser
 
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED in HIL_ACTUATOR_CONTROLS.mode
 
@@ -40,10 +48,15 @@ class HilGate:
         self.listener.listen(1)
         self.autopilot: socket.socket | None = None
         self.sim: socket.socket | None = None
-        self._from_sim = mavlink.MAVLink(None)
-        self._from_sim.robust_parsing = True
-        self._from_autopilot = mavlink.MAVLink(None)
-        self._from_autopilot.robust_parsing = True
+        from_sim = mavlink.MAVLink(None)
+        from_sim.robust_parsing = True
+        from_autopilot = mavlink.MAVLink(None)
+        from_autopilot.robust_parsing = True
+        self._from_sim = HotParser(from_sim, (mavlink.MAVLink_hil_sensor_message,
+                                              mavlink.MAVLink_hil_gps_message,
+                                              mavlink.MAVLink_hil_state_quaternion_message))
+        self._from_autopilot = HotParser(from_autopilot, (mavlink.MAVLink_hil_actuator_controls_message,))
+        self._to_autopilot: list[bytes] = []  # passed on, not sent yet (see flush_to_autopilot)
         self.actuators = ActuatorState()
         self.first_frame_usec: int | None = None
         self.frames = 0
@@ -67,15 +80,22 @@ class HilGate:
         data = self.sim.recv(65536)
         if not data:
             return None
-        return [m for m in (self._from_sim.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+        return [m for m in self._from_sim.parse_buffer(data) if m.get_type() != "BAD_DATA"]
 
     def pass_to_autopilot(self, message) -> None:
-        assert self.autopilot is not None
+        """Queue a message for the autopilot; flush_to_autopilot sends the queue."""
         if message.get_type() == "HIL_SENSOR":
             self.frames += 1
             if self.first_frame_usec is None:
                 self.first_frame_usec = int(message.time_usec)
-        self.autopilot.sendall(bytes(message.get_msgbuf()))
+        self._to_autopilot.append(message.get_msgbuf())
+
+    def flush_to_autopilot(self) -> None:
+        """Send what was passed on, in one system call."""
+        assert self.autopilot is not None
+        if self._to_autopilot:
+            self.autopilot.sendall(b"".join(self._to_autopilot))
+            self._to_autopilot.clear()
 
     def relay_autopilot(self) -> bool:
         """Pass what the autopilot sent straight to the server; False when the autopilot closed the link."""
@@ -84,7 +104,7 @@ class HilGate:
         if not data:
             return False
         self.sim.sendall(data)
-        for m in self._from_autopilot.parse_buffer(data) or []:
+        for m in self._from_autopilot.parse_buffer(data):
             if m.get_type() == "HIL_ACTUATOR_CONTROLS":
                 self.actuators = ActuatorState(int(m.time_usec), bool(m.mode & ARMED_FLAG), tuple(m.controls))
         return True

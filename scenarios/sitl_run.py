@@ -379,8 +379,10 @@ class VehicleRun:
                 raise _Finished("the physics server closed the simulator link")
             for message in messages:
                 if message.get_type() == "HIL_SENSOR":
+                    gate.flush_to_autopilot()  # what came before the frame, before the runner acts on it
                     self.on_frame(int(message.time_usec))
                 gate.pass_to_autopilot(message)
+            gate.flush_to_autopilot()
 
     def _unregister(self) -> None:
         if self.selector is None:
