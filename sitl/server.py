@@ -26,6 +26,7 @@ import signal
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,9 +68,11 @@ _STATUS_LOG_PERIOD_S = 10.0
 
 @dataclass
 class _RingEntry:
-    """One truth sample kept for the divergence log (with the model it belongs to)."""
+    """One truth sample kept for the divergence log, with what builds the model it belongs to: with the
+    winch that is the model of the sample's cut, ~75 us to build, so it is built only for a log that
+    is written, not at every frame."""
 
-    model: object
+    model: Callable[[], object]
     snapshot: truth.Snapshot
     tether: truth.TetherStatus
 
@@ -689,7 +692,7 @@ class SimulationServer:
             self.next_truth_us = _next_due(self.next_truth_us, self.truth_interval_us, t_us)
             snap = self._snapshot()
             tether = _copy_tether(self.tether_status)
-            self.ring.append(_RingEntry(self._truth_model(snap.state), snap, tether))
+            self.ring.append(_RingEntry(self._model_builder(snap.state), snap, tether))
             # Thin out only when running faster than real time on purpose; a real-time loop that
             # catches up after a hiccup publishes every sample.
             fast = self.pacer.speed <= 0.0 or self.pacer.speed > 1.0  # unpaced (--speed 0), or sped up
@@ -704,6 +707,14 @@ class SimulationServer:
     def _truth_model(self, state: State) -> object:
         """The model whose cut matches `state`: with the winch, the present length's."""
         return self.model if self.winch is None else self.winch.model_of(state)
+
+    def _model_builder(self, state: State) -> Callable[[], object]:
+        """`_truth_model(state)` for later: what it would build now (the winch's tether of this moment)."""
+        if self.winch is None:
+            model = self.model
+            return lambda: model
+        tether = self.winch.tether
+        return lambda: tether.model_of(state)
 
     def _snapshot(self) -> truth.Snapshot:
         rotors = self.rotors
@@ -829,7 +840,7 @@ class SimulationServer:
                 for entry in self.ring:
                     payload = truth.state_payload(
                         self.config.vehicle_name,
-                        entry.model,
+                        entry.model(),
                         entry.snapshot,
                         entry.tether,
                         status,

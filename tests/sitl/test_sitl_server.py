@@ -278,3 +278,41 @@ def test_divergence_stops_stepping_keeps_the_last_second_and_keeps_serving(tmp_p
     assert all(line["status"] == "diverged" for line in lines)
     times = [line["time"] for line in lines]
     assert times[-1] - times[0] == pytest.approx(1.0, abs=0.05) and times[-1] <= count * 0.004 + 1e-9
+
+
+def test_a_winch_run_that_diverges_logs_each_sample_with_the_model_of_its_own_cut(tmp_path):
+    """With the winch the divergence log's models are built when the log is written (one a sample,
+    not one a frame): each line must still carry its own instant's cut, the node count and the
+    length its winch status reports."""
+    log_path = tmp_path / "div.jsonl"
+    config = DIVERGING + textwrap.dedent("""
+        [winch]
+        enabled = true
+        initial_length = 3.0
+        mode = "tension"
+        tension = 3.0
+        max_length = 6.0
+    """)
+    server = ServerProcess(
+        tmp_path, "--lockstep", "--speed", "0", "--divergence-log", str(log_path), config_text=config
+    )
+    try:
+        ap = FakeAutopilot(server.port)
+        count = 0
+        msg = ap.next_sensor()
+        while msg is not None and count < 3000:  # full throttle until the line is taut and RK4 explodes
+            ap.send_actuators(msg.time_usec, [1.0] * 4)
+            count += 1
+            msg = ap.next_sensor(timeout=2.0)
+        assert msg is None, "the frames stop when the state diverges"
+        ap.close()
+    finally:
+        assert server.stop() == 3, server.log
+    lines = [json.loads(line) for line in log_path.read_text().splitlines()]
+    assert len(lines) >= 20 and all(line["status"] == "diverged" for line in lines)
+    lengths = [line["tether"]["length_m"] for line in lines]
+    for line in lines:
+        tether = line["tether"]
+        assert len(tether["nodes"]) == tether["links"] + 1
+        assert tether["length_m"] == pytest.approx(tether["winch"]["deployed_length_m"], abs=1e-9)
+    assert max(lengths) - min(lengths) > 0.1  # the drum moved over the logged second: many cuts
