@@ -51,14 +51,27 @@ def _vector(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     return array
 
 
+# What each scalar check accepts, as one array test: the winch builds a model for every new cut of its
+# tether (the truth's), and checking a 60-link table value by value was most of that build.
+_ACCEPTS = {
+    _finite: np.isfinite,
+    _positive: lambda a: np.isfinite(a) & (a > 0.0),
+    _non_negative: lambda a: np.isfinite(a) & (a >= 0.0),
+}
+
+
 def _per_link(name: str, value: float | Sequence[float], links: int, check) -> np.ndarray:
-    """A scalar broadcast to every link, or one value per link."""
+    """A scalar broadcast to every link, or one value per link (a new array either way)."""
     if np.ndim(value) == 0:
         return np.full(links, check(name, value))
-    values = [check(f"{name}[{i}]", v) for i, v in enumerate(np.asarray(value, dtype=float).ravel())]
+    values = np.array(value, dtype=float).ravel()
+    accepts = _ACCEPTS.get(check)
+    if accepts is None or not np.all(accepts(values)):
+        for i, v in enumerate(values):  # the first value refused names itself
+            check(f"{name}[{i}]", v)
     if len(values) != links or np.ndim(value) != 1:
         raise ValueError(f"{name} must be a scalar or a sequence of {links} values (one per link)")
-    return np.array(values)
+    return values
 
 
 @dataclass(frozen=True)
