@@ -19,6 +19,9 @@ _STATUS_TEXT = {
     dynamics.NONFINITE_VEHICLE: "vehicle position or velocity is not finite (axis {index})",
     dynamics.NONFINITE_ATTITUDE: "vehicle attitude or body rates are not finite",
     dynamics.NONFINITE_TETHER: "link {link} direction or rate is not finite",
+    # model.step and ReelingTether.step refuse such inputs with a ValueError first; a frame's thrust and
+    # moment come from the rotors, so this is a rotor state that left the finite numbers.
+    dynamics.BAD_INPUT: "a step's dt, thrust, moment or reel acceleration is not finite",
 }
 
 

@@ -18,6 +18,12 @@ from scenarios import Scenario, run
 
 ROOT = Path(__file__).resolve().parents[2]
 
+# Long lockstep flights (three processes on the serial path of every frame): beside another worker's
+# tests each hop waits for a core and a flight took 4 - 5 times as long as alone (winch_climb 104 s
+# against 22 s), and the follow step once missed its metre under such load. Alone they are faster
+# overall and their timelines do not move.
+pytestmark = pytest.mark.serial
+
 
 @pytest.mark.integration
 def test_winch_climb_passes_in_sitl_with_winch_status_in_the_tlog(tmp_path: Path) -> None:

@@ -77,6 +77,20 @@ def test_a_step_with_non_finite_inputs_is_refused_and_the_state_kept(model, dt, 
     assert np.isfinite(model.step(s, 0.001, 10.0).flat).all()  # and the model steps on
 
 
+def test_a_frame_whose_rotors_left_the_finite_numbers_stops_with_a_divergence(model) -> None:
+    """The fused frame's thrust comes from the rotor speeds: NaN speeds make it non-finite, and the
+    frame stops with SimulationDiverged naming it (the kernel's input check), the state kept."""
+    from vehicle_model import rotors
+
+    r = rotors.Rotors(rotors.quad_x(), rotors.RotorParams())
+    r.speeds = np.full(4, np.nan)
+    s = _hanging(model)
+    before = s.flat.copy()
+    with pytest.raises(SimulationDiverged, match="thrust, moment"):
+        model.step_frame(s, 0.001, 4, r, np.full(4, 0.5))
+    assert np.array_equal(s.flat, before)
+
+
 def test_a_moment_that_is_not_a_3_vector_is_refused(model) -> None:
     with pytest.raises(ValueError, match="3-vector"):
         model.step(_hanging(model), 0.001, 10.0, np.zeros(4))
