@@ -340,25 +340,26 @@ def _step_into(y0, y1, buffer, dt, thrust, moment, wind, links, node_mass, scal,
             and math.isfinite(moment[0]) and math.isfinite(moment[1]) and math.isfinite(moment[2])):
         _copy_into(y0, y1)
         return BAD_INPUT, -1
-    # A state that arrives broken is named as it is: one step later the NaN is everywhere.
-    r0, v0, R0, o0, Q0, W0 = _views(y0, n)
+    _copy_into(y0, y1)
+    stage_y = buffer[0:size]
+    k = buffer[size:2 * size]
+    _copy_into(y0, stage_y)
+    stage_views = _views(stage_y, n)
+    # A state that arrives broken is named as it is: one step later the NaN is everywhere (stage_y is
+    # y0 here: its views serve the check too).
+    r0, v0, R0, o0, Q0, W0 = stage_views
     status, index = check_finite(r0, v0, R0, o0, Q0, W0)
     if status == OK and reeling and not (math.isfinite(y0[size - 2]) and math.isfinite(y0[size - 1])):
         status, index = NONFINITE_TETHER, n - 1
-    _copy_into(y0, y1)
     if status != OK:
         return status, index
-    stage_y = buffer[0:size]
-    k = buffer[size:2 * size]
+    rate_views = _views(k, n)
     at = 2 * size
     accel = buffer[at:at + 3 * (n + 1)].reshape((n + 1, 3))
     tension = buffer[at + 3 * (n + 1):at + 4 * n + 3]
     at += 4 * n + 3
     work = _carve_work(buffer[at:at + work_size(n)], n)
     projection_scratch = buffer[at + work_size(n):at + work_size(n) + 18]
-    _copy_into(y0, stage_y)
-    stage_views = _views(stage_y, n)
-    rate_views = _views(k, n)
     known_accel = reel_accel
     compliance = 0.0
     for stage in range(4):

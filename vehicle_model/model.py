@@ -75,7 +75,9 @@ class TetheredMulticopter:
         self._work = dynamics.make_work(n)  # scratch for accelerations()
         self._steady_wind = self.environment.wind.velocity(0.0) if self.environment.wind.is_steady else None
         self._flat_size = flat_size(n)
-        self._step_buffer_size = int(dynamics.step_buffer_size(self._flat_size, n))
+        # model.step's scratch, one per model: the kernel holds the GIL for the whole call (numba's
+        # default, no nogil), so no two threads are ever inside it at once.
+        self._step_buffer = np.empty(int(dynamics.step_buffer_size(self._flat_size, n)))
         # What every step kernel takes after the state and the inputs, in its order.
         self._constants = (self._links, self.node_mass, self._scalars, self._J, self._J_inv, self._gear)
         self._moving_base = self.tether.moving_base
@@ -164,7 +166,7 @@ class TetheredMulticopter:
                 anchor_track(self.tether.base, s.time, dt), out)
         else:
             status, index = dynamics.rk4_step(y0, dt, float(thrust), moment, wind, *self._constants, out,
-                                              np.empty(self._step_buffer_size))
+                                              self._step_buffer)
         time = s.time + dt
         if status != dynamics.OK:
             if status == dynamics.BAD_INPUT:
