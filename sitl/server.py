@@ -69,7 +69,7 @@ _STATUS_LOG_PERIOD_S = 10.0
 @dataclass
 class _RingEntry:
     """One truth sample kept for the divergence log, with what builds the model it belongs to: with the
-    winch that is the model of the sample's cut, ~75 us to build, so it is built only for a log that
+    winch that is the model of the sample's cut (~50 us at 40 links), so it is built only for a log that
     is written, not at every frame."""
 
     model: Callable[[], object]

@@ -336,11 +336,10 @@ def _step_into(y0, y1, buffer, dt, thrust, moment, wind, links, node_mass, scal,
     """
     size = y0.shape[0]
     n = (size - 18) // 6
+    _copy_into(y0, y1)
     if not (dt > 0.0 and math.isfinite(dt) and math.isfinite(thrust) and math.isfinite(reel_accel)
             and math.isfinite(moment[0]) and math.isfinite(moment[1]) and math.isfinite(moment[2])):
-        _copy_into(y0, y1)
         return BAD_INPUT, -1
-    _copy_into(y0, y1)
     stage_y = buffer[0:size]
     k = buffer[size:2 * size]
     _copy_into(y0, stage_y)

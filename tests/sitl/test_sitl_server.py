@@ -251,21 +251,28 @@ DIVERGING = textwrap.dedent("""
 """)
 
 
+def _full_throttle_until_the_frames_stop(server: ServerProcess, limit: int) -> int:
+    """Answer every frame with full throttle (the line goes taut and RK4 explodes) until no frame
+    comes or `limit` frames were answered; returns how many were."""
+    ap = FakeAutopilot(server.port)
+    count = 0
+    msg = ap.next_sensor()
+    while msg is not None and count < limit:
+        ap.send_actuators(msg.time_usec, [1.0] * 4)
+        count += 1
+        msg = ap.next_sensor(timeout=2.0)
+    ap.close()
+    return count
+
+
 def test_divergence_stops_stepping_keeps_the_last_second_and_keeps_serving(tmp_path):
     log_path = tmp_path / "div.jsonl"
     server = ServerProcess(
         tmp_path, "--lockstep", "--speed", "0", "--divergence-log", str(log_path), config_text=DIVERGING
     )
     try:
-        ap = FakeAutopilot(server.port)
-        count = 0
-        msg = ap.next_sensor()
-        while msg is not None and count < 2000:  # full throttle until the tether is taut
-            ap.send_actuators(msg.time_usec, [1.0] * 4)
-            count += 1
-            msg = ap.next_sensor(timeout=2.0)
-        assert msg is None and 150 < count < 2000, "the frames stop when the state diverges"
-        ap.close()
+        count = _full_throttle_until_the_frames_stop(server, 2000)
+        assert 150 < count < 2000, "the frames stop when the state diverges"
         again = FakeAutopilot(server.port)  # still accepting connections
         assert again.next_sensor(timeout=0.5) is None
         again.close()
@@ -297,15 +304,7 @@ def test_a_winch_run_that_diverges_logs_each_sample_with_the_model_of_its_own_cu
         tmp_path, "--lockstep", "--speed", "0", "--divergence-log", str(log_path), config_text=config
     )
     try:
-        ap = FakeAutopilot(server.port)
-        count = 0
-        msg = ap.next_sensor()
-        while msg is not None and count < 3000:  # full throttle until the line is taut and RK4 explodes
-            ap.send_actuators(msg.time_usec, [1.0] * 4)
-            count += 1
-            msg = ap.next_sensor(timeout=2.0)
-        assert msg is None, "the frames stop when the state diverges"
-        ap.close()
+        assert _full_throttle_until_the_frames_stop(server, 3000) < 3000, "the frames stop when it diverges"
     finally:
         assert server.stop() == 3, server.log
     lines = [json.loads(line) for line in log_path.read_text().splitlines()]
