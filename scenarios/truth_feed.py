@@ -23,13 +23,22 @@ class TruthFeed:
         config = zenoh_link.session_config("peer", connect=[endpoint], multicast_scouting=False)
         self.session = zenoh.open(config)
         self.vehicle = vehicle
-        self.samples: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        # Decoded on Zenoh's thread as they arrive, while the runner's thread waits on its sockets: the
+        # JSON (4 kB a frame) is then off the lockstep's serial path, which the runner is on.
+        self.samples: queue.SimpleQueue[dict | bytes] = queue.SimpleQueue()
         self._subscriber = self.session.declare_subscriber(
             zenoh_link.truth_key(vehicle, "state"), self._on_sample
         )
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self.samples.put(sample.payload.to_bytes())
+        payload = sample.payload.to_bytes()
+        try:
+            decoded = json.loads(payload)
+        except ValueError:
+            decoded = None
+        # Anything but an object goes on as bytes: take() decodes it again and raises, or returns it,
+        # on the runner's thread, as it always did.
+        self.samples.put(decoded if isinstance(decoded, dict) else payload)
 
     def wait_for_server(self, timeout: float) -> bool:
         """Until the server's queryable answers a config query (the session has met the server)."""
@@ -48,7 +57,7 @@ class TruthFeed:
             payload = self.samples.get(timeout=timeout) if timeout > 0 else self.samples.get_nowait()
         except queue.Empty:
             return None
-        return json.loads(payload)
+        return payload if isinstance(payload, dict) else json.loads(payload)
 
     def inject(self, command_json: str, timeout: float = 5.0) -> str | None:
         """Send a fault/wind command; None once the server queued it, else why not."""
