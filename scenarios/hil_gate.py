@@ -48,14 +48,9 @@ class HilGate:
         self.listener.listen(1)
         self.autopilot: socket.socket | None = None
         self.sim: socket.socket | None = None
-        from_sim = mavlink.MAVLink(None)
-        from_sim.robust_parsing = True
-        from_autopilot = mavlink.MAVLink(None)
-        from_autopilot.robust_parsing = True
-        self._from_sim = HotParser(from_sim, (mavlink.MAVLink_hil_sensor_message,
-                                              mavlink.MAVLink_hil_gps_message,
-                                              mavlink.MAVLink_hil_state_quaternion_message))
-        self._from_autopilot = HotParser(from_autopilot, (mavlink.MAVLink_hil_actuator_controls_message,))
+        self._from_sim = _parser(mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_gps_message,
+                                 mavlink.MAVLink_hil_state_quaternion_message)
+        self._from_autopilot = _parser(mavlink.MAVLink_hil_actuator_controls_message)
         self._to_autopilot: list[bytes] = []  # passed on, not sent yet (see flush_to_autopilot)
         self.actuators = ActuatorState()
         self.first_frame_usec: int | None = None
@@ -117,6 +112,13 @@ class HilGate:
                 except OSError:
                     pass
         self.autopilot = self.sim = None
+
+
+def _parser(*hot: type) -> HotParser:
+    """One direction's framing: the `hot` messages by HotParser, the rest by a robust pymavlink parser."""
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    return HotParser(mav, hot)
 
 
 def _connect(port: int, timeout: float) -> socket.socket:

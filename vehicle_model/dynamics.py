@@ -487,8 +487,14 @@ def rk4_step(y0, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gea
     size = y0.shape[0]
     if buffer.shape[0] < step_buffer_size(size, (size - 18) // 6) or out.shape[0] != size:
         return BAD_INPUT, -1
-    # drum and track are not read on a fixed base without reeling: views of the buffer stand in.
-    return _step_into(y0, out, buffer, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
+    return _fixed_base_step(y0, out, buffer, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear)
+
+
+@njit(cache=True, inline="always")
+def _fixed_base_step(y0, y1, buffer, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear):
+    """`_step_into` on a fixed base without reeling: drum and track are not read there, so views of the
+    buffer stand in for them (no allocation)."""
+    return _step_into(y0, y1, buffer, dt, thrust, moment, wind, links, node_mass, scal, J, J_inv, gear,
                       False, 0.0, 0.0, 0.0, 0.0, buffer[0:5], False, buffer[0:18].reshape((3, 6)))
 
 
@@ -503,15 +509,17 @@ def rk4_frame(y0, dt, commands, speeds, alpha, alpha_down, max_thrust, health, a
     `out`, `speeds_out` and `wrench_out` (a status other than OK stops the frame there) and returns
     (status, index, steps taken).
     """
+    size = y0.shape[0]
+    buffer = np.zeros(step_buffer_size(size, (size - 18) // 6))  # one scratch for the frame's steps
     y = y0
     w = np.zeros(4)
     status, index, taken = OK, -1, winds.shape[0]
     for k in range(winds.shape[0]):
         speeds = lagged_speeds(commands, speeds, alpha, alpha_down)
         w = rotor_wrench(speeds, max_thrust, health, allocation)
-        following = np.empty(y0.shape[0])
-        status, index = _rk4(y, following, dt, w[0], w[1:4].copy(), winds[k], links, node_mass, scal, J,
-                             J_inv, gear, False, 0.0, 0.0, 0.0, 0.0, np.zeros(5), False, np.zeros((3, 6)))
+        following = np.empty(size)
+        status, index = _fixed_base_step(y, following, buffer, dt, w[0], w[1:4].copy(), winds[k], links,
+                                         node_mass, scal, J, J_inv, gear)
         y = following
         if status != OK:
             taken = k + 1

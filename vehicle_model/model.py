@@ -151,9 +151,8 @@ class TetheredMulticopter:
         """
         # The hot path of a user's loop: the kernel checks that dt, thrust and moment are finite (a
         # BAD_INPUT status), so Python checks only what would make it read the wrong memory.
-        if moment is None or type(moment) is not np.ndarray or moment.dtype is not _FLOAT \
-                or moment.shape != (3,):
-            moment = _as_moment(moment)
+        if type(moment) is not np.ndarray or moment.dtype is not _FLOAT or moment.shape != (3,):
+            moment = _as_moment(moment)  # None among them
         y0 = s.flat
         if y0.shape[0] != self._flat_size:
             raise self._unsteppable(s)
@@ -216,7 +215,7 @@ class TetheredMulticopter:
         out, speeds, wrench = np.empty(self._flat_size), np.empty(rotors.speeds.shape[0]), np.empty(4)
         status, index, taken = dynamics.rk4_frame(
             s.flat, dt, commands, rotors.speeds, alpha, alpha_down, max_thrust, health, allocation, winds,
-            self._links, self.node_mass, self._scalars, self._J, self._J_inv, self._gear, out, speeds, wrench)
+            *self._constants, out, speeds, wrench)
         rotors.speeds = speeds
         if status != dynamics.OK:
             raise diverged(status, index, times[taken])

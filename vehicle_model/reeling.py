@@ -233,9 +233,9 @@ class ReelingTether:
                              f"reel_acceleration={reel_acceleration!r}")
         n = s.links
         m = self.model(n)
-        args = (s.flat, float(dt), float(thrust), moment, m.wind_at(s.time + 0.5 * dt), m._links, m.node_mass,
-                m._scalars, m._J, m._J_inv, m._gear, float(reel_acceleration), self.reel.linear_density,
-                self.span_base(n), self._drag_per_length, _NO_DRUM if drum is None else drum)
+        args = (s.flat, float(dt), float(thrust), moment, m.wind_at(s.time + 0.5 * dt), *m._constants,
+                float(reel_acceleration), self.reel.linear_density, self.span_base(n), self._drag_per_length,
+                _NO_DRUM if drum is None else drum)
         track = m.anchor_track(s.time, float(dt))  # the drum on a moving base (base_motion)
         out = np.empty_like(s.flat)
         if track is None:
