@@ -13,6 +13,7 @@ from vehicle_model import (
     TetherParams,
     VehicleParams,
     initial,
+    rotors,
 )
 
 
@@ -80,8 +81,6 @@ def test_a_step_with_non_finite_inputs_is_refused_and_the_state_kept(model, dt, 
 def test_a_frame_whose_rotors_left_the_finite_numbers_stops_with_a_divergence(model) -> None:
     """The fused frame's thrust comes from the rotor speeds: NaN speeds make it non-finite, and the
     frame stops with SimulationDiverged naming it (the kernel's input check), the state kept."""
-    from vehicle_model import rotors
-
     r = rotors.Rotors(rotors.quad_x(), rotors.RotorParams())
     r.speeds = np.full(4, np.nan)
     s = _hanging(model)
