@@ -118,11 +118,13 @@ def run(
     speed: float | None = None,
     progress: bool | Callable[[float], None] = True,
     plots: bool | None = None,
+    mcap: bool | None = None,
 ) -> Result:
-    """Fly `scenario` and write timeseries.csv, summary.json, the PNGs and report.md into `out_dir`.
+    """Fly `scenario` and write timeseries.csv, summary.json, the PNGs, report.md and flight.mcap into
+    `out_dir`.
 
     `mode` overrides the scenario's ("direct" or "sitl"); `speed` is the sitl pacing (None: lockstep as
-    fast as it goes); `plots` overrides the scenario's [output] plots.
+    fast as it goes); `plots` and `mcap` override the scenario's [output] plots and mcap.
     """
     mode = mode or scenario.mode
     if mode not in MODES:
@@ -143,7 +145,7 @@ def run(
     started = time.monotonic()
     if scenario.vehicles:
         try:
-            return _run_fleet(scenario, out, speed, ticker, plots, started)
+            return _run_fleet(scenario, out, speed, ticker, Files(plots, mcap), started)
         finally:
             if indicator is not None:
                 indicator.close()
@@ -163,10 +165,19 @@ def run(
     finally:
         if indicator is not None:
             indicator.close()
-    return _write_up(scenario, mode, outcome, out, plots, time.monotonic() - started, extra, paths)
+    return _write_up(scenario, mode, outcome, out, Files(plots, mcap), time.monotonic() - started, extra,
+                     paths)
 
 
-def _write_up(scenario: Scenario, mode: str, outcome, out: Path, plots: bool | None, wall: float,
+@dataclass(frozen=True)
+class Files:
+    """The caller's overrides of the scenario's [output] plots and mcap (None: as the scenario says)."""
+
+    plots: bool | None = None
+    mcap: bool | None = None
+
+
+def _write_up(scenario: Scenario, mode: str, outcome, out: Path, files: Files, wall: float,
               extra: dict, paths: dict[str, Path]) -> Result:
     """Judge one vehicle's flight and write its files (timeseries.csv, figures, summary.json, report.md)."""
     rec, timeline = outcome.recording, outcome.timeline
@@ -192,12 +203,12 @@ def _write_up(scenario: Scenario, mode: str, outcome, out: Path, plots: bool | N
     metrics = judge.metrics(rec) if len(rec) else {}
     passed = all(v.passed for v in verdicts) and len(rec) > 0
     paths["timeseries"] = report.write_timeseries(rec, out / "timeseries.csv")
-    if len(rec):
+    if len(rec) and (scenario.output.mcap if files.mcap is None else files.mcap):
         flight = _write_flight_mcap(scenario, rec, out / "flight.mcap", getattr(outcome, "mavlink", []))
         if flight is not None:
             paths["mcap"] = flight
     figures: dict[str, Path] = {}
-    if (scenario.output.plots if plots is None else plots) and len(rec) > 1:
+    if (scenario.output.plots if files.plots is None else files.plots) and len(rec) > 1:
         from scenarios import plots as figures_module
 
         figures = figures_module.all_figures(rec, out, scenario.name, scenario.output.snapshots)
@@ -292,7 +303,7 @@ class FleetResult(_Verdicts):
 
 
 def _run_fleet(scenario: Scenario, out: Path, speed: float | None, ticker: Callable[[float], None] | None,
-               plots: bool | None, started: float) -> FleetResult:
+               files: Files, started: float) -> FleetResult:
     """Every vehicle at once on the sitl stack; each judged on its own criteria, into OUT/<vehicle>/."""
     if scenario.mode != "sitl":
         raise ValueError("several vehicles ([[vehicles]]) fly in mode 'sitl' only")
@@ -305,7 +316,7 @@ def _run_fleet(scenario: Scenario, out: Path, speed: float | None, ticker: Calla
     outcomes = run_fleet(pairs, speed, ticker)
     wall = time.monotonic() - started
     results = {
-        v.name: _write_up(v.scenario, "sitl", outcome, d, plots, wall, outcome.extra, dict(outcome.paths))
+        v.name: _write_up(v.scenario, "sitl", outcome, d, files, wall, outcome.extra, dict(outcome.paths))
         for v, outcome, d in zip(scenario.vehicles, outcomes, dirs, strict=True)
     }
     passed = all(r.passed for r in results.values())

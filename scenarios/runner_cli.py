@@ -51,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="sitl: pace at this multiple of real time (default: lockstep, as fast as it goes)",
     )
     r.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    r.add_argument("--no-mcap", action="store_true", help="skip flight.mcap (the Foxglove recording)")
     r.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     v = sub.add_parser("check", help="check scenario files without running them")
     v.add_argument("files", nargs="+")
@@ -154,6 +155,7 @@ def _run(args: argparse.Namespace) -> int:
         speed=args.speed,
         progress=not args.quiet,
         plots=False if args.no_plots else None,
+        mcap=False if args.no_mcap else None,
     )
     print(describe(result))
     return result.exit_code

@@ -459,11 +459,12 @@ class Output:
     sample_hz: float = 0.0  # rows per second of simulated time; 0: 125 (the physics server's truth rate)
     plots: bool = True
     snapshots: int = 6  # tether shapes drawn in the snapshot plot
+    mcap: bool = True  # flight.mcap for Foxglove: a tenth to a fifth of a short run's wall time
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], prefix: str = "output.") -> Output:
         data = table(data, prefix.rstrip("."))
-        only_known(data, ["sample_hz", "plots", "snapshots"], prefix)
+        only_known(data, ["sample_hz", "plots", "snapshots", "mcap"], prefix)
         sample_hz = number(data.get("sample_hz", 0.0), f"{prefix}sample_hz", 0.0)
         if 0.0 < sample_hz < 100.0:
             raise ScenarioError(f"{prefix}sample_hz", f"expected 0 (125 Hz) or >= 100 Hz, got {sample_hz:g}")
@@ -471,6 +472,7 @@ class Output:
             sample_hz,
             boolean(data.get("plots", True), f"{prefix}plots"),
             integer(data.get("snapshots", 6), f"{prefix}snapshots", 0),
+            boolean(data.get("mcap", True), f"{prefix}mcap"),
         )
 
 

@@ -19,7 +19,7 @@ PAPER = ("paper_fig3", "paper_fig4", "paper_fig3_geometric", "paper_fig4_geometr
 
 @pytest.mark.parametrize("name", [n for n in DIRECT if n not in PAPER])
 def test_library_scenario_passes_in_direct_mode(name: str, tmp_path: Path) -> None:
-    result = run(Scenario.load(LIBRARY / f"{name}.toml"), tmp_path, progress=False, plots=False)
+    result = run(Scenario.load(LIBRARY / f"{name}.toml"), tmp_path, progress=False, plots=False, mcap=False)
     failed = [
         f"{v.name}: {v.measured} vs {v.threshold} ({v.detail})" for v in result.verdicts if not v.passed
     ]
@@ -35,7 +35,8 @@ def paper_runs(tmp_path_factory) -> dict:
     for name in PAPER:
         directory = tmp_path_factory.mktemp(name)
         out[name] = run(
-            Scenario.load(LIBRARY / f"{name}.toml"), directory, progress=False, plots=name == "paper_fig4"
+            Scenario.load(LIBRARY / f"{name}.toml"), directory, progress=False, plots=name == "paper_fig4",
+            mcap=False,
         )
     return out
 
@@ -104,13 +105,13 @@ TURBULENT_HOVER = {
 
 def test_direct_mode_is_deterministic(tmp_path: Path) -> None:
     scenario = Scenario.from_dict(TURBULENT_HOVER)
-    first = run(scenario, tmp_path / "a", progress=False, plots=False)
-    second = run(scenario, tmp_path / "b", progress=False, plots=False)
+    first = run(scenario, tmp_path / "a", progress=False, plots=False, mcap=False)
+    second = run(scenario, tmp_path / "b", progress=False, plots=False, mcap=False)
     assert (tmp_path / "a" / "timeseries.csv").read_bytes() == (
         tmp_path / "b" / "timeseries.csv"
     ).read_bytes()
     assert first.metrics == second.metrics
-    reseeded = run(scenario.with_values({"seed": 8}), tmp_path / "c", progress=False, plots=False)
+    reseeded = run(scenario.with_values({"seed": 8}), tmp_path / "c", progress=False, plots=False, mcap=False)
     assert not np.array_equal(reseeded.series["north"], first.series["north"])  # the seed reaches the wind
 
 
@@ -133,7 +134,7 @@ def test_result_object_carries_arrays_criteria_and_paths(tmp_path: Path) -> None
             "criteria": [{"kind": "position_error", "max": 0.5}, {"kind": "min_altitude", "min": 1.5}],
         }
     )
-    result = run(scenario, tmp_path, progress=False, plots=False)
+    result = run(scenario, tmp_path, progress=False, plots=False, mcap=False)
     assert result.passed and result.exit_code == 0
     assert result.series["theta_1"][0] == pytest.approx(30.0)
     assert result.series["azimuth_2"][0] == pytest.approx(90.0)

@@ -110,7 +110,7 @@ def test_a_fleet_mistake_names_file_line_key_and_what_was_expected(text, key, li
 
 @pytest.mark.integration
 def test_the_library_two_vehicle_scenario_flies_and_passes(tmp_path: Path) -> None:
-    result = run(Scenario.load(TWO), tmp_path, progress=False, plots=False)
+    result = run(Scenario.load(TWO), tmp_path, progress=False, plots=False, mcap=False)
     assert result.passed, result.summary
     assert set(result.vehicles) == {"drone1", "drone2"}
     summary = json.loads((tmp_path / "summary.json").read_text())

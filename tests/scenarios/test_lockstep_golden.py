@@ -74,7 +74,7 @@ def digest(run_dir: Path) -> dict:
 @pytest.mark.serial
 def test_seeded_lockstep_run_matches_the_reference_digest(tmp_path) -> None:
     expected = json.loads(GOLDEN.read_text())
-    result = run(golden_scenario(), tmp_path, progress=False, plots=False)
+    result = run(golden_scenario(), tmp_path, progress=False, plots=False, mcap=False)
     assert result.passed, result.error or result.failure
     got = digest(tmp_path)
     assert got["timeseries_rows"] == expected["timeseries_rows"], got
@@ -89,7 +89,7 @@ if __name__ == "__main__":
     import subprocess
 
     with tempfile.TemporaryDirectory() as tmp:
-        run(golden_scenario(), Path(tmp), progress=False, plots=False)
+        run(golden_scenario(), Path(tmp), progress=False, plots=False, mcap=False)
         record = digest(Path(tmp))
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                             text=True).stdout.strip()

@@ -44,7 +44,7 @@ def two_hovers(tmp_path_factory) -> tuple[Path, Path, subprocess.CompletedProces
         )
     second = tmp_path_factory.mktemp("hover_api")
     try:
-        run(Scenario.load(HOVER), second, progress=False, plots=False)
+        run(Scenario.load(HOVER), second, progress=False, plots=False, mcap=False)
         cli.wait(timeout=600)
     finally:
         if cli.poll() is None:
@@ -143,7 +143,7 @@ def test_hover_passes_under_the_ardupilot_personality(tmp_path) -> None:
             step["duration"] = 5.0  # lean: the hold itself is the PX4 test's subject
     scenario = hover.with_values({"personality": "ardupilot", "steps": steps})
     assert scenario.personality == "ardupilot"
-    result = run(scenario, tmp_path, progress=False, plots=False)
+    result = run(scenario, tmp_path, progress=False, plots=False, mcap=False)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["passed"] is True, summary
     assert result is not None

@@ -28,7 +28,7 @@ pytestmark = pytest.mark.serial
 @pytest.mark.integration
 def test_winch_climb_passes_in_sitl_with_winch_status_in_the_tlog(tmp_path: Path) -> None:
     result = run(Scenario.load(ROOT / "scenarios" / "library" / "winch_climb.toml"), tmp_path, mode="sitl",
-                 progress=False, plots=False)
+                 progress=False, plots=False, mcap=False)
     failed = [f"{v.name}: {v.measured} vs {v.threshold}" for v in result.verdicts if not v.passed]
     assert result.passed, failed
 
@@ -56,7 +56,8 @@ def test_ship_deck_hover_passes_in_sitl_with_the_base_in_the_tlog(tmp_path: Path
     ship = Scenario.load(ROOT / "scenarios" / "library" / "ship_deck_hover.toml")
     steps = [dict(step, duration=15.0) if step.get("name") == "hold" else dict(step)
              for step in ship.data["steps"]]
-    result = run(ship.with_values({"steps": steps}), tmp_path, mode="sitl", progress=False, plots=False)
+    result = run(ship.with_values({"steps": steps}), tmp_path, mode="sitl", progress=False, plots=False,
+                 mcap=False)
     failed = [f"{v.name}: {v.measured} vs {v.threshold}" for v in result.verdicts if not v.passed]
     assert result.passed, failed
 
@@ -137,7 +138,7 @@ def test_a_follow_step_flies_the_autopilots_follow_mode_in_sitl(tmp_path: Path) 
     within a metre while the truck drives."""
     scenario = tmp_path / "short_follow.toml"
     scenario.write_text(SHORT_FOLLOW)
-    result = run(Scenario.load(scenario), tmp_path / "run", progress=False, plots=False)
+    result = run(Scenario.load(scenario), tmp_path / "run", progress=False, plots=False, mcap=False)
     failed = [f"{v.name}: {v.measured} vs {v.threshold}" for v in result.verdicts if not v.passed]
     assert result.passed, failed
 
