@@ -10,7 +10,7 @@ meanwhile: `tethersim dashboard`, `tethersim telemetry echo` (output discarded) 
 telemetry hz`, all real processes. Everything listens on free loopback ports.
 
 Each sample is built from the numbers again, as the physics server builds it (`--writer server`,
-json.dumps(truth.state_payload(...)), the default), or is one text built once (`--writer fixed`: the
+json_text.encode(truth.state_payload(...)), the default), or is one text built once (`--writer fixed`: the
 transport alone). `--cost` measures only the writing, in process, at 20 and 200 tether links.
 
 Run:  .venv/bin/python benchmarks/telemetry.py [--rate 250] [--duration 20] [--writer server|fixed]
@@ -79,11 +79,11 @@ def truth_args(links: int | None = None) -> tuple:
 
 def builders(args: tuple) -> dict[str, Callable[[], str]]:
     """One sample's text: "server" built from the numbers again every call as the server builds it
-    (`json.dumps(truth.state_payload(...), allow_nan=False)`), "fixed" the same text every time."""
-    from sitl import truth
+    (`json_text.encode(truth.state_payload(...))`), "fixed" the same text every time."""
+    from sitl import json_text, truth
 
     def server() -> str:
-        return json.dumps(truth.state_payload(*args), allow_nan=False)
+        return json_text.encode(truth.state_payload(*args)).decode()
 
     once = server()
     return {"server": server,
@@ -279,7 +279,7 @@ def main() -> int:
         return 0
     if args.cost:
         rows = sample_cost()
-        print("CPU per truth sample (us, best / median), json.dumps(state_payload) as the server writes it")
+        print("CPU per truth sample (us, best / median), json_text.encode(state_payload) as the server writes it")
         for row in rows:
             cost = row["server"]
             print(f"n = {row['links']:3d} ({row['bytes']} B): " + "; ".join(

@@ -15,7 +15,7 @@ import time
 
 import zenoh
 
-from sitl import zenoh_link
+from sitl import json_text, zenoh_link
 
 
 class TruthFeed:
@@ -33,7 +33,7 @@ class TruthFeed:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
         try:
-            decoded = json.loads(payload)
+            decoded = json_text.decode(payload)
         except ValueError:
             decoded = None
         # Anything but an object goes on as bytes: take() decodes it again and raises, or returns it,
@@ -57,7 +57,7 @@ class TruthFeed:
             payload = self.samples.get(timeout=timeout) if timeout > 0 else self.samples.get_nowait()
         except queue.Empty:
             return None
-        return payload if isinstance(payload, dict) else json.loads(payload)
+        return payload if isinstance(payload, dict) else json_text.decode(payload)
 
     def inject(self, command_json: str, timeout: float = 5.0) -> str | None:
         """Send a fault/wind command; None once the server queued it, else why not."""

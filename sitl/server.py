@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl import config as config_module
-from sitl import faults, ground_winch, magnetic, sensors, truth, utc, world
+from sitl import faults, ground_winch, json_text, magnetic, sensors, truth, utc, world
 from sitl.config import SimConfig
 from sitl.geodesy import Geodetic, LocalFrame
 from sitl.hil_link import HilLink, PollResult
@@ -810,9 +810,7 @@ class SimulationServer:
             self._geodetic(snap.state),
         )
         try:
-            self.truth_channel.publish(json.dumps(payload, allow_nan=False))  # strict JSON, as promised
-        except ValueError as exc:  # pragma: no cover - a non-finite value; the state itself is checked
-            log.warning("truth sample not published (non-finite value): %s", exc)
+            self.truth_channel.publish(json_text.encode(payload))  # strict JSON: a NaN would go out as null
         except Exception as exc:  # pragma: no cover - a Zenoh hiccup must not stop the physics
             log.warning("truth publish failed: %s", exc)
 

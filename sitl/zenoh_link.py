@@ -73,7 +73,7 @@ class TruthChannel:
         self._config_key = truth_key(vehicle, "config")
         self._queryable = session.declare_queryable(self._config_key, self._answer_config)
 
-    def publish(self, payload: str) -> None:
+    def publish(self, payload: bytes | str) -> None:
         self._publisher.put(payload)
 
     def _answer_config(self, query: zenoh.Query) -> None:

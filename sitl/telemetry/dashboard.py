@@ -28,6 +28,7 @@ from pathlib import Path
 
 import zenoh
 
+from sitl import json_text
 from sitl.telemetry.cli import add_zenoh_arguments, open_from_args
 from sitl.telemetry.dashboard_frame import FrameBuilder
 
@@ -112,7 +113,7 @@ def _parse(raw: bytes | None) -> dict | None:
     if raw is None:
         return None
     try:
-        value = json.loads(raw)
+        value = json_text.decode(raw)
     except ValueError:
         return None
     return value if isinstance(value, dict) else None

@@ -9,7 +9,6 @@ telemetry foxglove`). The conversion itself is `sitl/telemetry/foxglove_messages
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -18,8 +17,8 @@ from typing import Any
 import foxglove
 from foxglove import channels as fox_channels
 
+from sitl import json_text
 from sitl.telemetry.foxglove_messages import SCHEMALESS, Outgoing, sample_messages
-from sitl.telemetry.mavlink_json import json_value
 from sitl.telemetry.record import decode_payload
 
 
@@ -73,13 +72,8 @@ class FoxgloveChannels:
 
 
 def strict_json(value: dict) -> bytes:
-    """JSON without NaN or infinities (a NaN that came in as the literal goes out as null); the
-    common, already strict payload takes the fast path."""
-    try:
-        text = json.dumps(value, allow_nan=False, separators=(",", ":"))
-    except ValueError:
-        text = json.dumps(json_value(value), allow_nan=False, separators=(",", ":"))
-    return text.encode()
+    """JSON without NaN or infinities (a NaN that came in as the literal goes out as null)."""
+    return json_text.encode(value)
 
 
 def unix_ns(t: float | None = None) -> int:

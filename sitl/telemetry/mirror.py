@@ -27,6 +27,7 @@ os.environ.setdefault("MAVLINK20", "1")  # the vehicle speaks MAVLink 2; must be
 import zenoh
 from pymavlink import mavutil
 
+from sitl import json_text
 from sitl.rates import RateMeter, RateTable
 from sitl.telemetry.mavlink_json import mavlink_key, message_payload, status_key
 from sitl.telemetry.status import LINK_TIMEOUT_S, LinkCounters, TruthView, status_payload
@@ -123,7 +124,7 @@ class Mirror:
             channel.truth.rate_hz = channel.truth_meter.rate(now)
             if channel.truth_raw is not None:
                 try:
-                    latest = json.loads(channel.truth_raw)
+                    latest = json_text.decode(channel.truth_raw)
                 except ValueError:
                     latest = None
                 channel.truth.latest = latest if isinstance(latest, dict) else None
@@ -145,7 +146,7 @@ class Mirror:
                                                        congestion_control=zenoh.CongestionControl.DROP)
             channel.publishers[name] = publisher
         try:
-            text = json.dumps(payload, allow_nan=False)
+            text = json_text.encode(payload)  # strict JSON (the payload's NaNs are null already)
         except (TypeError, ValueError) as exc:  # a field pymavlink decoded into something JSON cannot hold
             if name not in self._unencodable:
                 self._unencodable.add(name)
