@@ -279,7 +279,7 @@ def main() -> int:
         return 0
     if args.cost:
         rows = sample_cost()
-        print("CPU per truth sample (us, best / median), json_text.encode(state_payload) as the server writes it")
+        print("CPU per truth sample (us, best / median), encoded as the server writes it (json_text)")
         for row in rows:
             cost = row["server"]
             print(f"n = {row['links']:3d} ({row['bytes']} B): " + "; ".join(
