@@ -84,7 +84,7 @@ def test_choose_the_second_vehicle_and_see_its_data_redrawing_only_what_changed(
     qgc = free_port(socket.SOCK_DGRAM)
     http = free_port(socket.SOCK_STREAM)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "scenarios.cli", "up", "--vehicles", "2", "--speed", "1",
+        [sys.executable, "-m", "scenarios.cli", "up", "--vehicles", "2", "--speed", "0",
          "--sim-port", str(free_port_block(2, socket.SOCK_STREAM)),
          "--gcs-port", str(free_port_block(2, socket.SOCK_DGRAM)), "--qgc-port", str(qgc),
          "--api-port", str(free_port_block(2, socket.SOCK_DGRAM)),
