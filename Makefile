@@ -2,6 +2,12 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
+PACKAGES := autopilot_bridge sitl scenarios vehicle_model mavlink_wire
+
+# The tests start some 300 Python processes (servers, autopilots, mirrors, runners): each would compile
+# the project's 27 000 lines again where the environment forbids the bytecode cache, as this machine's
+# does (PYTHONDONTWRITEBYTECODE=1). Python may keep it here; `test` also compiles it once up front.
+unexport PYTHONDONTWRITEBYTECODE
 
 .PHONY: run test lint bench clean
 
@@ -30,6 +36,7 @@ lint: $(VENV)/.installed-test
 
 test: $(VENV)/.installed-test
 	$(BIN)/ruff check .
+	$(BIN)/python -m compileall -q $(PACKAGES) tests
 	$(BIN)/python -m sitl.warm_kernels
 	$(BIN)/python -m autopilot_bridge.warm_up
 	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not serial" --durations=15

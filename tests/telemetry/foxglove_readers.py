@@ -1,8 +1,9 @@
 """Independent readers of what tethersim writes for Foxglove, for the tests.
 
 - MCAP: the `mcap` reader from PyPI; protobuf payloads decoded by `mcap-protobuf-support` from the
-  FileDescriptorSet stored in the file, JSON payloads parsed and validated against the JSON Schema
-  stored in the file. Nothing here imports tethersim's writer.
+  FileDescriptorSet stored in the file, JSON payloads parsed and each validated against the JSON
+  Schema stored in the file (by `jsonschema-rs`: the Python `jsonschema` took 7 of the 9 s a sitl
+  hover's 58 000 messages took to read). Nothing here imports tethersim's writer.
 - Live: a client of the Foxglove WebSocket protocol written from its specification
   (foxglove/ws-protocol, docs/spec.md: subprotocol `foxglove.websocket.v1`, which the Foxglove SDK
   serves as `foxglove.sdk.v1`; serverInfo and advertise
@@ -22,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import jsonschema
+import jsonschema_rs
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.reader import make_reader
@@ -38,7 +39,7 @@ class JsonDecoderFactory(McapDecoderFactory):
             return None
         validator = None
         if schema is not None and schema.encoding == "jsonschema" and schema.data:
-            validator = jsonschema.Draft202012Validator(json.loads(schema.data))
+            validator = jsonschema_rs.Draft202012Validator(json.loads(schema.data))
 
         def decode(data: bytes) -> Any:
             value = json.loads(data)
