@@ -14,9 +14,8 @@ from __future__ import annotations
 import heapq
 import json
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from scenarios.recording import Recording
@@ -40,21 +39,16 @@ def timeseries_schema(rec: Recording) -> JsonSchema:
     return JsonSchema("tethersim.scenario.timeseries", json.dumps(document).encode())
 
 
-def _finite(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
-
-
 def truth_view(
-    names: list[str],
-    row: np.ndarray,
-    nodes: np.ndarray,
-    theta_deg: np.ndarray,
+    column: Mapping[str, float],
+    nodes: list[list[float]],
+    theta_deg: list[float],
     frame: LocalFrame,
     vehicle: str,
 ) -> dict:
-    """One recording row in the fields of `tethersim.truth.state/1` that the Foxglove conversion reads."""
-    column = {name: float(row[i]) for i, name in enumerate(names)}
-    present = nodes[~np.isnan(nodes).any(axis=1)]
+    """One recording row (its columns by name; its nodes and link angles, NaN where the tether is
+    shorter) in the fields of `tethersim.truth.state/1` that the Foxglove conversion reads."""
+    present = [p for p in nodes if p[0] == p[0] and p[1] == p[1] and p[2] == p[2]]  # NaN != NaN
     angles = [math.radians(a) for a in theta_deg if math.isfinite(a)]
     position = [column["north"], column["east"], column["down"]]
     where = frame.to_geodetic(*position)
@@ -71,7 +65,7 @@ def truth_view(
         "tether": {
             "attached": len(angles) > 0,
             "links": len(angles),
-            "nodes": present.tolist(),
+            "nodes": present,
             "link_angles_rad": angles,
             "tension_at_vehicle": [column["tension_north"], column["tension_east"], column["tension_down"]],
             "anchored": False,
@@ -104,12 +98,16 @@ def _mavlink_messages(
 
 def _row_messages(rec: Recording, frame: LocalFrame, vehicle: str) -> Iterator[tuple[int, list[Outgoing]]]:
     schema = timeseries_schema(rec)
-    rows, nodes, theta = rec.array, rec.nodes, rec.theta  # each built once: they are copies
-    for index in range(len(rec)):
-        stamp_ns = round(float(rows[index, 0]) * 1e9)
-        truth = truth_view(rec.names, rows[index], nodes[index], theta[index], frame, vehicle)
+    names, modes = rec.names, rec.modes
+    # Python floats, each array converted once (they are copies): the same values as indexing numpy,
+    # without a numpy scalar per field.
+    nodes, theta = rec.nodes.tolist(), rec.theta.tolist()
+    for index, values in enumerate(rec.array.tolist()):
+        column = dict(zip(names, values, strict=True))
+        stamp_ns = round(values[0] * 1e9)
+        truth = truth_view(column, nodes[index], theta[index], frame, vehicle)
         messages = truth_messages(vehicle, truth, stamp_ns, verbatim=False)
-        row = {name: _finite(v) for name, v in zip(rec.names, rows[index], strict=True)}
-        row["mode"] = rec.modes[index]
+        row: dict = {name: v if math.isfinite(v) else None for name, v in column.items()}
+        row["mode"] = modes[index]
         messages.append(Outgoing(f"/{vehicle}/timeseries", row, schema))
         yield stamp_ns, messages

@@ -110,9 +110,12 @@ def _number(value: Any) -> float:
 
 
 def _vector(values: Sequence[Any] | None) -> tuple[float, float, float] | None:
-    if values is None or len(values) != 3 or any(v is None for v in values):
+    if values is None or len(values) != 3:
         return None
-    return (float(values[0]), float(values[1]), float(values[2]))
+    x, y, z = values
+    if x is None or y is None or z is None:
+        return None
+    return (float(x), float(y), float(z))
 
 
 def timestamp(stamp_ns: int) -> Timestamp:
@@ -204,13 +207,16 @@ def _point(ned: Sequence[float]) -> Point3:
     return Point3(x=x, y=y, z=z)
 
 
+_UPRIGHT = Quaternion(w=1.0)
+_NODE_SIZE = Vector3(x=NODE_DIAMETER_M, y=NODE_DIAMETER_M, z=NODE_DIAMETER_M)
+
+
 def _sphere(ned: Sequence[float], diameter: float, color: Color) -> SpherePrimitive:
     x, y, z = enu_from_ned(ned)
-    return SpherePrimitive(
-        pose=Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(w=1.0)),
-        size=Vector3(x=diameter, y=diameter, z=diameter),
-        color=color,
-    )
+    # The SDK copies what it is given: one orientation and one node size serve every sphere.
+    size = _NODE_SIZE if diameter == NODE_DIAMETER_M else Vector3(x=diameter, y=diameter, z=diameter)
+    return SpherePrimitive(pose=Pose(position=Vector3(x=x, y=y, z=z), orientation=_UPRIGHT), size=size,
+                           color=color)
 
 
 def tether_scene(
