@@ -37,12 +37,13 @@ run: $(VENV)/.installed-run
 lint: $(VENV)/.installed-test
 	$(BIN)/ruff check .
 
-# The physics kernels compile on two processes and the autopilot's beside them; either failing fails.
+# The physics kernels compile on two processes, then the autopilot's (beside them, a third process
+# slowed the physics kernels by 25 s: 92 s against 67 + 8 one after the other).
 test: $(VENV)/.installed-test
 	$(BIN)/ruff check .
 	$(BIN)/python -m compileall -q $(PACKAGES) tests
-	$(BIN)/python -m sitl.warm_kernels & kernels=$$!; $(BIN)/python -m autopilot_bridge.warm_up; \
-		autopilot=$$?; wait $$kernels && exit $$autopilot
+	$(BIN)/python -m sitl.warm_kernels
+	$(BIN)/python -m autopilot_bridge.warm_up
 	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not serial" --durations=15
 	$(BIN)/python -m pytest -m serial --durations=5
 
