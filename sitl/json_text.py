@@ -1,8 +1,8 @@
 """The JSON of the telemetry hot paths (truth, mirrored MAVLink, flight.mcap, the runner's truth feed).
 
 orjson instead of the standard library: a truth sample (3.7 kB) encodes in 7 us instead of 133 and
-decodes in 13 instead of 83 (benchmarks/README.md, "Fourth session"), which is what lets the server
-publish truth at every sensor frame and a scenario's runner keep up with it. Both ends stay strict,
+decodes in 13 instead of 83 (benchmarks/README.md, "Fifth session"), and the server writes one every
+other sensor frame for a scenario's runner, which reads it on the lockstep's path. Both ends stay strict,
 standard JSON: what goes out never holds NaN or infinities (a non-finite number goes out as null, as
 orjson writes it), and what comes in is read by orjson unless it is not strict JSON, when the
 standard library reads it (it accepts the NaN literals other publishers may write) or says why not.
