@@ -11,7 +11,9 @@ from __future__ import annotations
 import fcntl
 import os
 import signal
+import socket
 import subprocess
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -22,6 +24,7 @@ from telemetry_procs import ROOT, TETHERSIM
 pytestmark = pytest.mark.integration
 
 LOCK = "/tmp/tethersim-default-ports.lock"
+FOXGLOVE_PORT = 8765
 
 
 @contextmanager
@@ -29,9 +32,23 @@ def default_ports() -> Iterator[None]:
     with open(LOCK, "a") as handle:
         fcntl.flock(handle, fcntl.LOCK_EX)
         try:
+            _wait_until_nobody_serves(FOXGLOVE_PORT, 30.0)
             yield
         finally:
             fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _wait_until_nobody_serves(port: int, timeout: float) -> None:
+    """The lock's previous holder may have stopped `tethersim up` while a child of it still served the
+    port: a client would meet that stale server (channels advertised, no data) instead of ours."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+        except OSError:
+            return
+        time.sleep(0.2)
+    pytest.fail(f"127.0.0.1:{port} is still served by a process an earlier test left running")
 
 
 def test_readme_foxglove_live_and_recorded(tmp_path):
