@@ -51,8 +51,8 @@ class FoxgloveChannels:
     def log(self, items: Iterable[Outgoing], log_time_ns: int) -> None:
         for item in items:
             message = item.message
-            if isinstance(message, dict):
-                message = strict_json(message)
+            if isinstance(message, dict):  # strict JSON: a NaN that came in as the literal goes out as null
+                message = json_text.encode(message)
             self._channel(item).log(message, log_time=log_time_ns)
             self.messages += 1
 
@@ -69,11 +69,6 @@ class FoxgloveChannels:
     @property
     def topics(self) -> list[str]:
         return sorted(self._channels)
-
-
-def strict_json(value: dict) -> bytes:
-    """JSON without NaN or infinities (a NaN that came in as the literal goes out as null)."""
-    return json_text.encode(value)
 
 
 def unix_ns(t: float | None = None) -> int:

@@ -147,7 +147,7 @@ class Mirror:
             channel.publishers[name] = publisher
         try:
             text = json_text.encode(payload)  # strict JSON (the payload's NaNs are null already)
-        except (TypeError, ValueError) as exc:  # a field pymavlink decoded into something JSON cannot hold
+        except TypeError as exc:  # orjson.JSONEncodeError: a field decoded into what JSON cannot hold
             if name not in self._unencodable:
                 self._unencodable.add(name)
                 log.warning("cannot publish %s as JSON (%s); skipping it (logged once)", name, exc)
