@@ -31,6 +31,7 @@ from autopilot_bridge.tcp_link import TcpServer
 from autopilot_bridge.topics import GpsSample, ImuSample
 from autopilot_bridge.udp_link import UdpLink
 from autopilot_bridge.warm_up import warm_up
+from mavlink_wire.spin_wait import SpinWait
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -220,6 +221,8 @@ class Autopilot:
         self.hil_registered = False
         self.hil_fd = -1
         self.hil_heartbeat = RateDivider(1.0)
+        self.frame_wait = SpinWait()  # how the loop waits for the simulator's next frame
+        self.awaiting_frame = False
         self.running = True
         self.next_connect = 0.0
         self.busy = 0.0
@@ -276,10 +279,15 @@ class Autopilot:
         while self.running:
             now = time.monotonic()
             self._connect(now)
-            events = self.selector.select(timeout=0.002 if self.gcs.log_transfer.active else 0.05)
+            events = self._poll_for_frame() if self.hil_registered else []
+            if not events:
+                events = self.selector.select(timeout=0.002 if self.gcs.log_transfer.active else 0.05)
             start = time.monotonic()
             for key, _ in events:
                 if key.data == "hil":
+                    if self.awaiting_frame:
+                        self.awaiting_frame = False
+                        self.frame_wait.end()
                     self.hil_fd = key.fd
                     self._on_hil()
                     if not self.hil.connected:
@@ -299,6 +307,17 @@ class Autopilot:
             self.tcp.close()
         log.info("autopilot stopped")
         return 0
+
+    def _poll_for_frame(self) -> list:
+        """Poll every socket without sleeping while the simulator's frames have been coming quickly
+        (an unpaced lockstep server); [] once sleeping is the better wait (mavlink_wire.spin_wait)."""
+        if not self.awaiting_frame:
+            self.awaiting_frame = True
+            self.frame_wait.begin()
+        while True:
+            events = self.selector.select(timeout=0)
+            if events or not self.frame_wait.spin():
+                return events
 
     def _accept_tcp(self) -> None:
         assert self.tcp is not None

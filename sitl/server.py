@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mavlink_wire.spin_wait import SpinWait
 from sitl import config as config_module
 from sitl import faults, ground_winch, json_text, magnetic, sensors, truth, utc, world
 from sitl.config import SimConfig
@@ -151,6 +152,7 @@ class SimulationServer:
         self.detail = "waiting for an autopilot to connect"
         self.pacer = Pacer(self.frame_s, config.link.speed, rates.late_threshold_ms * 1e-3)
         self.gate = LockstepGate()
+        self.answer_wait = SpinWait()  # how an unpaced lockstep frame waits for the autopilot's answer
 
         self.tether_status = truth.TetherStatus(
             attached=self.model.links > 0, original_links=self.model.links
@@ -395,10 +397,13 @@ class SimulationServer:
         deadline = self.pacer.deadline()
         if deadline is not None:
             deadline -= min(2e-3, max(3e-4, 3.0 * self._compute_s))  # compute ahead, send on time
+        awaiting = False  # an unpaced lockstep frame waits for the answer alone: poll before sleeping
         while not self._stop.is_set():
             now = time.perf_counter()
             need_answer = phase == LOCKSTEP and not self.gate.answered
             if not need_answer and (deadline is None or now >= deadline):
+                if awaiting:
+                    self.answer_wait.end()
                 return True
             if need_answer:
                 silent = now - self.last_frame_wall
@@ -407,6 +412,13 @@ class SimulationServer:
                     self._step_on_unanswered(silent)
                     return True
                 timeout = min(_IDLE_POLL_S, step_on_at - silent)
+                if deadline is None:
+                    if not awaiting:
+                        awaiting = True
+                        self.answer_wait.begin()
+                        timeout = 0.0
+                    elif self.answer_wait.spin():
+                        timeout = 0.0
             else:
                 timeout = deadline - now
             self._handle(self.link.poll(timeout))
@@ -987,6 +999,8 @@ class SimulationServer:
             "stale_answers": self.gate.stale_answers,
             "unanswered_frames": self.unanswered_frames,
             "unanswered_episodes": self.unanswered_episodes,
+            # unpaced lockstep: answers caught while polling, and waits that slept (mavlink_wire.spin_wait)
+            "answer_waits": {"polled": self.answer_wait.spun, "slept": self.answer_wait.slept},
             "link_issues": self.link.issues if self.link else {},
             "connections": self.link.connections if self.link else 0,
             "diverged": self.diverged_message or None,
