@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from mavlink_wire import spin_wait
-from mavlink_wire.spin_wait import SpinWait
+from mavlink_wire.spin_wait import CORES, RunQueue, SpinWait
 
 
 class FakeTime:
@@ -22,6 +22,14 @@ class FakeTime:
         self.now += self.yield_cost
 
 
+class FakeRunQueue(RunQueue):
+    def __init__(self, runnable: int | None = 2) -> None:
+        self.count = runnable
+
+    def runnable(self) -> int | None:
+        return self.count
+
+
 @pytest.fixture
 def clock(monkeypatch: pytest.MonkeyPatch) -> FakeTime:
     fake = FakeTime()
@@ -31,7 +39,7 @@ def clock(monkeypatch: pytest.MonkeyPatch) -> FakeTime:
 
 
 def test_a_fresh_wait_polls_until_its_budget_then_sleeps(clock: FakeTime) -> None:
-    wait = SpinWait(budget_s=1e-3)
+    wait = SpinWait(budget_s=1e-3, run_queue=FakeRunQueue(CORES))
     wait.begin()
     polls = 0
     while wait.spin():
@@ -45,7 +53,7 @@ def test_a_fresh_wait_polls_until_its_budget_then_sleeps(clock: FakeTime) -> Non
 def test_after_a_long_wait_the_next_one_sleeps_at_once_and_a_short_one_brings_polling_back(
     clock: FakeTime,
 ) -> None:
-    wait = SpinWait(budget_s=1e-3)
+    wait = SpinWait(budget_s=1e-3, run_queue=FakeRunQueue(CORES))
     wait.begin()
     clock.now += 3.6e-3  # a paced, real-time server: the next frame comes 4 ms later
     wait.end()
@@ -61,7 +69,7 @@ def test_after_a_long_wait_the_next_one_sleeps_at_once_and_a_short_one_brings_po
 
 
 def test_a_slow_yield_means_the_core_is_wanted_and_the_wait_sleeps(clock: FakeTime) -> None:
-    wait = SpinWait(budget_s=1e-3)
+    wait = SpinWait(budget_s=1e-3, run_queue=FakeRunQueue(CORES))
     wait.begin()
     assert wait.spin() is True
     clock.yield_cost = 200e-6  # another runnable process took the core for 200 us
@@ -72,3 +80,28 @@ def test_a_slow_yield_means_the_core_is_wanted_and_the_wait_sleeps(clock: FakeTi
     assert wait.slept == 1
     wait.begin()  # the wait itself was short: the next one polls again, and looks again
     assert wait.spin() is True
+
+
+def test_a_wait_sleeps_at_once_while_more_threads_are_runnable_than_there_are_cores(clock: FakeTime) -> None:
+    queue = FakeRunQueue(CORES + 1)  # e.g. a second stack's server and autopilot both working
+    wait = SpinWait(budget_s=1e-3, run_queue=queue)
+    wait.begin()
+    assert wait.spin() is False
+    clock.now += 100e-6
+    wait.end()
+    queue.count = CORES  # the machine is free again: this stack's two processes and nothing else
+    wait.begin()
+    assert wait.spin() is True
+    queue.count = None  # not Linux: the yields alone decide
+    wait.end()
+    wait.begin()
+    assert wait.spin() is True
+
+
+def test_the_run_queue_is_read_from_proc_loadavg(tmp_path) -> None:
+    loadavg = tmp_path / "loadavg"
+    loadavg.write_text("0.52 0.58 0.59 3/210 4061\n")
+    assert RunQueue(str(loadavg)).runnable() == 3
+    loadavg.write_text("garbage\n")
+    assert RunQueue(str(loadavg)).runnable() is None
+    assert RunQueue(str(tmp_path / "missing")).runnable() is None
