@@ -311,13 +311,17 @@ class Autopilot:
     def _poll_for_frame(self) -> list:
         """Poll every socket without sleeping while the simulator's frames have been coming quickly
         (an unpaced lockstep server); [] once sleeping is the better wait (mavlink_wire.spin_wait)."""
-        if not self.awaiting_frame:
+        if self.awaiting_frame:
+            polling = self.frame_wait.polling
+        else:
             self.awaiting_frame = True
-            self.frame_wait.begin()
-        while True:
+            polling = self.frame_wait.begin()
+        while polling:
             events = self.selector.select(timeout=0)
-            if events or not self.frame_wait.spin():
+            if events:
                 return events
+            polling = self.frame_wait.spin()
+        return []
 
     def _accept_tcp(self) -> None:
         assert self.tcp is not None

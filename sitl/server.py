@@ -413,11 +413,9 @@ class SimulationServer:
                     return True
                 timeout = min(_IDLE_POLL_S, step_on_at - silent)
                 if deadline is None:
-                    if not awaiting:
-                        awaiting = True
-                        self.answer_wait.begin()
-                        timeout = 0.0
-                    elif self.answer_wait.spin():
+                    polling = self.answer_wait.spin() if awaiting else self.answer_wait.begin()
+                    awaiting = True
+                    if polling:
                         timeout = 0.0
             else:
                 timeout = deadline - now
