@@ -13,8 +13,9 @@ queues the work of other processes (a second stack, a test client) behind it ins
 there; two stacks at once ran 25 % slower polling. So a wait polls only while no more processes are
 runnable than there are cores (`/proc/loadavg`, read at every poll), and sleeps from the moment
 that changes or a yield takes long (another process wanted this very core); after a busy reading the
-next `BACK_OFF` waits sleep at once (two stacks at once: 10 % of waits polled without it, 2 % with). The decision changes only when
-the answer is noticed, never what is answered or in which order: a lockstep run stays bit-identical.
+next `BACK_OFF` waits sleep at once (two stacks at once: 10 % of waits polled without it, 2 % with).
+The decision changes only when the answer is noticed, never what is answered or in which order: a
+lockstep run stays bit-identical.
 """
 
 from __future__ import annotations
