@@ -37,6 +37,8 @@ class PacingStats:
     # from that of the first second (since the last rebase). A single late frame does not move it.
     _first: list = field(default_factory=list)
     _last: deque = field(default_factory=lambda: deque(maxlen=_DRIFT_WINDOW))
+    _percentiles_at: int = -1  # paced_frames when _percentiles was computed
+    _percentiles: tuple = (0.0, 0.0, 0.0)
 
     def add_offset(self, offset: float) -> None:
         if len(self._first) < _DRIFT_WINDOW:
@@ -57,23 +59,37 @@ class PacingStats:
 
     def lateness_percentile(self, q: float) -> float:
         """Lateness (s) below which a fraction q of paced frames were sent (bin resolution 10 us)."""
-        total = int(self.histogram.sum())
+        return self.lateness_percentiles((q,))[0]
+
+    def lateness_percentiles(self, qs: tuple[float, ...]) -> tuple[float, ...]:
+        """`lateness_percentile` of each q, from one cumulative sum of the histogram."""
+        cumulative = np.cumsum(self.histogram)
+        total = int(cumulative[-1])
         if total == 0:
-            return 0.0
-        rank = q * total
-        index = int(np.searchsorted(np.cumsum(self.histogram), rank, side="left"))
-        return min(index, _BINS) * _BIN_S + _BIN_S
+            return tuple(0.0 for _ in qs)
+        indices = np.searchsorted(cumulative, [q * total for q in qs], side="left").tolist()
+        return tuple(min(index, _BINS) * _BIN_S + _BIN_S for index in indices)
+
+    def _reported_percentiles(self) -> tuple[float, float, float]:
+        """p50, p99, p99.9 (s), computed again only when a paced frame was added: every truth sample
+        reports them, and a lockstep run adds no paced frame after its start."""
+        if self._percentiles_at != self.paced_frames:
+            self._percentiles_at = self.paced_frames
+            self._percentiles = self.lateness_percentiles((0.5, 0.99, 0.999)) if self.paced_frames else (
+                0.0, 0.0, 0.0)
+        return self._percentiles
 
     def as_dict(self) -> dict:
+        p50, p99, p999 = self._reported_percentiles()
         return {
             "frames": self.frames,
             "paced_frames": self.paced_frames,
             "late_frames": self.late_frames,
             "worst_lateness_ms": self.worst_lateness_s * 1e3,
             "worst_at_frame": self.worst_at_frame,
-            "lateness_p50_ms": self.lateness_percentile(0.5) * 1e3 if self.paced_frames else 0.0,
-            "lateness_p99_ms": self.lateness_percentile(0.99) * 1e3 if self.paced_frames else 0.0,
-            "lateness_p999_ms": self.lateness_percentile(0.999) * 1e3 if self.paced_frames else 0.0,
+            "lateness_p50_ms": p50 * 1e3,
+            "lateness_p99_ms": p99 * 1e3,
+            "lateness_p999_ms": p999 * 1e3,
             "drift_ms": self.drift_s * 1e3,
             "worst_offset_ms": self.worst_offset_s * 1e3,
             "rebases": self.rebases,

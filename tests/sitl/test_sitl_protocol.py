@@ -174,6 +174,22 @@ def test_pacer_deadlines_are_absolute():
     assert stats.rebases == 1 and pacer.deadline() == pytest.approx(101.004)
 
 
+def test_the_reported_lateness_percentiles_follow_every_new_paced_frame():
+    """as_dict computes them again only when a paced frame came (each truth sample reports them)."""
+    pacer = Pacer(period_s=0.004, speed=1.0, late_threshold_s=0.001)
+    pacer.restart(100.0)
+    for k in range(1, 11):
+        pacer.record(100.0 + 0.004 * k)  # on time
+    before = pacer.stats.as_dict()
+    assert before["lateness_p99_ms"] == pytest.approx(0.01) and pacer.stats.as_dict() == before
+    pacer.record(100.044 + 0.002)  # frame 11, 2 ms late: now above the 99th percentile of 11 frames
+    after = pacer.stats.as_dict()
+    assert after["lateness_p99_ms"] == pytest.approx(2.0, abs=0.011)  # 10 us bins
+    assert after["lateness_p50_ms"] == pytest.approx(0.01)
+    assert pacer.stats.lateness_percentiles((0.5, 0.99)) == (
+        pacer.stats.lateness_percentile(0.5), pacer.stats.lateness_percentile(0.99))
+
+
 def test_pacer_at_speed_and_unpaced():
     fast = Pacer(0.004, 4.0, 0.001)
     fast.restart(0.0)
