@@ -26,8 +26,15 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot_bridge.face_ardupilot import MODE_NAMES as ARDUCOPTER_MODES
+from mavlink_wire import HotParser
 
 AUTOPILOT = (1, 1)  # system, component
+_STREAMED = (
+    mavlink.MAVLink_global_position_int_message,
+    mavlink.MAVLink_attitude_message,
+    mavlink.MAVLink_attitude_quaternion_message,
+    mavlink.MAVLink_heartbeat_message,
+)
 GCS_SYSTEM, GCS_COMPONENT = 255, 190
 MODE_NAMES = {
     (1, 0): "MANUAL",
@@ -79,8 +86,11 @@ class GroundStation:
         self.remote = ("127.0.0.1", self.autopilot_port)
         self.autopilot = (self.system_id, AUTOPILOT[1])
         self.mav = mavlink.MAVLink(None, srcSystem=GCS_SYSTEM, srcComponent=GCS_COMPONENT)
-        self.parser = mavlink.MAVLink(None)
-        self.parser.robust_parsing = True
+        pymavlink_parser = mavlink.MAVLink(None)
+        pymavlink_parser.robust_parsing = True
+        # GLOBAL_POSITION_INT comes every frame (the runner asks for it): framed by mavlink_wire, the
+        # same messages and bytes as pymavlink's parser gives (8 in 10 of a hover's messages)
+        self.parser = HotParser(pymavlink_parser, _STREAMED)
         self.tlog = open(self.tlog_path, "wb")
         self.last_heartbeat_wall = -math.inf
         self.last_stamp_usec = 0
