@@ -12,10 +12,9 @@ only worth it on an otherwise idle machine: a core that polls looks busy, and th
 queues the work of other processes (a second stack, a test client) behind it instead of moving it
 there; two stacks at once ran 25 % slower polling. So a wait polls only while no more processes are
 runnable than there are cores (`/proc/loadavg`, read at every poll), and sleeps from the moment
-that changes or a yield takes long (another process wanted this very core); after a busy reading the
-next `BACK_OFF` waits sleep at once (two stacks at once: 10 % of waits polled without it, 2 % with).
-The decision changes only when the answer is noticed, never what is answered or in which order: a
-lockstep run stays bit-identical.
+that changes or a yield takes long (another process wanted this very core). The decision changes
+only when the answer is noticed, never what is answered or in which order: a lockstep run stays
+bit-identical.
 """
 
 from __future__ import annotations
@@ -26,7 +25,6 @@ import time
 BUDGET_S = 1e-3  # the longest wait worth polling for: a lockstep turn of the other side, with margin
 CONTENDED_S = 30e-6  # a yield that took longer than this ran another process: stop polling
 CORES = os.cpu_count() or 1
-BACK_OFF = 5  # waits that sleep at once after the machine was found busy
 
 
 class RunQueue:
@@ -62,7 +60,6 @@ class SpinWait:
         self._worth = True  # the last wait was shorter than the budget
         self._started = 0.0
         self._until = 0.0
-        self._back_off = 0  # waits left that sleep at once: the machine was busy
         self.spun = 0  # waits that ended while polling
         self.slept = 0  # waits that went to sleep (too long, or the core was wanted)
 
@@ -91,15 +88,8 @@ class SpinWait:
         return True
 
     def _machine_free(self) -> bool:
-        """No more threads runnable than cores; once that failed, not for the next `BACK_OFF` waits."""
-        if self._back_off > 0:
-            self._back_off -= 1
-            return False
         runnable = self._run_queue.runnable()
-        if runnable is None or runnable <= CORES:
-            return True
-        self._back_off = BACK_OFF
-        return False
+        return runnable is None or runnable <= CORES
 
     def end(self) -> None:
         """The awaited message arrived: was the wait short enough to poll for next time?"""

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from mavlink_wire import spin_wait
-from mavlink_wire.spin_wait import BACK_OFF, CORES, RunQueue, SpinWait
+from mavlink_wire.spin_wait import CORES, RunQueue, SpinWait
 
 
 class FakeTime:
@@ -85,23 +85,17 @@ def test_a_slow_yield_means_the_core_is_wanted_and_the_wait_sleeps(clock: FakeTi
 def test_a_wait_sleeps_at_once_while_more_threads_are_runnable_than_there_are_cores(clock: FakeTime) -> None:
     queue = FakeRunQueue(CORES + 1)  # e.g. a second stack's server and autopilot both working
     wait = SpinWait(budget_s=1e-3, run_queue=queue)
-
-    def short_wait() -> bool:
-        polled = wait.begin()
-        clock.now += 100e-6
-        wait.end()
-        return polled
-
-    assert short_wait() is False
-    queue.count = CORES  # the machine is free again (this stack's two processes and nothing else) ...
-    assert [short_wait() for _ in range(BACK_OFF)] == [False] * BACK_OFF  # ... after a few waits to be sure
+    assert wait.begin() is False
+    assert wait.spin() is False
+    clock.now += 100e-6
+    wait.end()
+    queue.count = CORES  # the machine is free again: this stack's two processes and nothing else
     assert wait.begin() is True
     queue.count = CORES + 1  # a third thread wants a core: stop polling at once
     assert wait.spin() is False
     assert wait.polling is False
     wait.end()
     queue.count = None  # not Linux: the yields alone decide
-    assert [short_wait() for _ in range(BACK_OFF)] == [False] * BACK_OFF
     assert wait.begin() is True
     assert wait.spin() is True
 
