@@ -59,10 +59,13 @@ def test_the_winch_sets_the_reach_feeds_the_tension_failsafe_and_is_driven_for_t
     try:
         gcs.connect()
         wait_pumping(gcs, winch, lambda m: m.get_type() == "HEARTBEAT", 10.0, "a heartbeat while pumping")
-        # DO_WINCH to every component: the winch answers, the autopilot stays silent (PX4's Commander)
+        # DO_WINCH to every component: the winch answers, the autopilot stays silent (PX4's Commander).
+        # The winch keeps reporting meanwhile, as ground hardware does: 3 s of wall time in lockstep at
+        # --speed 0 is over 30 s of the autopilot's clock, past TET_WINCH_TOUT, once the stack runs 10x.
         gcs.mav.command_long_send(1, 0, DO_WINCH, 0, 1, 3, 0, 0, 0, 0, 0)
         with pytest.raises(AssertionError):
-            gcs.wait(lambda m: m.command == DO_WINCH, ("COMMAND_ACK",), 3.0, "an ACK of a broadcast DO_WINCH")
+            wait_pumping(gcs, winch, lambda m: m.get_type() == "COMMAND_ACK" and m.command == DO_WINCH, 3.0,
+                         "an ACK of a broadcast DO_WINCH")
         ack = gcs.command(DO_WINCH, 1, 3)  # addressed to the autopilot itself: refused with the reason
         assert ack.result == M.MAV_RESULT_UNSUPPORTED
         said(gcs, "the winch is component 169")
