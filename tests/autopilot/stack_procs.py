@@ -21,6 +21,12 @@ from pymavlink import mavutil
 
 ROOT = Path(__file__).resolve().parents[2]
 TETHERSIM = [sys.executable, "-m", "scenarios.cli"]
+# Lockstep, paced at no more than 8 times real time. Unpaced, the stack now runs 10 - 15x on an idle
+# machine (the lockstep waits poll), and these tests' ground stations, a pymavlink script reading on a
+# Python thread, no longer see every transient: at that rate an ArduPilot-personality test missed the
+# whole RTL climb (its TCP link's telemetry outran the reader and was dropped at the autopilot). 8x is
+# above what these tests ran at before (6 - 7x), and what a scripted ground station keeps up with.
+LOCKSTEP_SPEED = "8"
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -98,7 +104,7 @@ class Stack:
                 "--port",
                 str(self.sim_port),
                 "--speed",
-                "0",
+                LOCKSTEP_SPEED,
                 "--seed",
                 str(seed),
                 *(["--zenoh-listen", self.zenoh] if zenoh else ["--no-zenoh"]),

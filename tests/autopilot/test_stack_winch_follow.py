@@ -1,6 +1,6 @@
 """The autopilot with ground hardware on its GCS link, played by pymavlink scripts as the real thing would
 be: a winch (component 169 of the vehicle's system) sending WINCH_STATUS and answering DO_WINCH, and a
-moving base sending FOLLOW_TARGET. Real processes, real UDP, lockstep (--speed 0)."""
+moving base sending FOLLOW_TARGET. Real processes, real UDP, lockstep (stack_procs.LOCKSTEP_SPEED)."""
 
 from __future__ import annotations
 
@@ -60,8 +60,8 @@ def test_the_winch_sets_the_reach_feeds_the_tension_failsafe_and_is_driven_for_t
         gcs.connect()
         wait_pumping(gcs, winch, lambda m: m.get_type() == "HEARTBEAT", 10.0, "a heartbeat while pumping")
         # DO_WINCH to every component: the winch answers, the autopilot stays silent (PX4's Commander).
-        # The winch keeps reporting meanwhile, as ground hardware does: 3 s of wall time in lockstep at
-        # --speed 0 is over 30 s of the autopilot's clock, past TET_WINCH_TOUT, once the stack runs 10x.
+        # The winch keeps reporting meanwhile, as ground hardware does: 3 s of wall time in lockstep is up
+        # to 24 s of the autopilot's clock at the tests' 8x (and was over TET_WINCH_TOUT = 30 unpaced).
         gcs.mav.command_long_send(1, 0, DO_WINCH, 0, 1, 3, 0, 0, 0, 0, 0)
         with pytest.raises(AssertionError):
             wait_pumping(gcs, winch, lambda m: m.get_type() == "COMMAND_ACK" and m.command == DO_WINCH, 3.0,
