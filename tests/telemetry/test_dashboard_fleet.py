@@ -102,8 +102,10 @@ def chart_data(page, chart: str, since: float) -> dict:
 def test_choose_the_second_vehicle_and_see_its_data_redrawing_only_what_changed():
     qgc = free_port(socket.SOCK_DGRAM)
     http = free_port(socket.SOCK_STREAM)
+    # At real time: two unpaced stacks took both cores from Chromium, whose page then needed 36 s to
+    # show its first frames (the test 100 s of wall and 175 s of CPU alone; 38 s and 48 s at --speed 1).
     proc = subprocess.Popen(
-        [sys.executable, "-m", "scenarios.cli", "up", "--vehicles", "2", "--speed", "0",
+        [sys.executable, "-m", "scenarios.cli", "up", "--vehicles", "2", "--speed", "1",
          "--sim-port", str(free_port_block(2, socket.SOCK_STREAM)),
          "--gcs-port", str(free_port_block(2, socket.SOCK_DGRAM)), "--qgc-port", str(qgc),
          "--api-port", str(free_port_block(2, socket.SOCK_DGRAM)),
