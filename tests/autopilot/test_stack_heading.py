@@ -63,11 +63,14 @@ def test_heading_estimate_is_right_and_held_far_from_the_default_home(tmp_path, 
         with truth.lock:
             airborne = [(p["time"], p["euler_deg"][2]) for p in truth.samples if -p["position"][2] > 1.0]
         assert len(airborne) > 10, "truth samples in the air"
-        worst = max(abs(wrap(yaw - START_YAW_DEG)) for _, yaw in airborne)
-        print(home, "worst true yaw error in the air", worst)
-        # A weak horizontal field (Reykjavik: 0.13 gauss) lets the take-off transient turn it a few
-        # degrees; a wrong declination would be off by its whole error (14 deg there), all the time.
-        assert worst < 5.0
+        errors = sorted(abs(wrap(yaw - START_YAW_DEG)) for _, yaw in airborne)
+        typical, worst = errors[len(errors) // 2], errors[-1]
+        print(home, "true yaw error in the air: median", typical, "worst", worst)
+        # A wrong declination would be off by its whole error (14 deg at Reykjavik) all the time: the
+        # median shows it. A weak horizontal field (Reykjavik: 0.13 gauss) lets the take-off transient
+        # turn the vehicle a few degrees (up to 5.1 seen in a loaded run): the worst is bounded looser.
+        assert typical < 2.5
+        assert worst < 8.0
     finally:
         truth.close()
         gcs.close()

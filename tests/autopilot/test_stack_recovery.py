@@ -84,9 +84,10 @@ def test_killed_autopilot_the_server_stops_the_motors_and_a_restart_flies_again(
     try:
         gcs.connect()
         gcs.take_off(math.nan)  # MIS_TAKEOFF_ALT, 2.5 m
-        flying = gcs.wait(lambda m: m.alt > 0, ("GPS_RAW_INT",), 10.0, "GPS")
         home = gcs.wait(lambda m: True, ("HOME_POSITION",), 10.0, "home")
-        assert flying.alt * 1e-3 > home.altitude * 1e-3 + 1.5
+        # Flying: a GPS fix 1.5 m above home (the first fix after the take-off can still read lower: the
+        # receiver's lag and its vertical noise at the 2.5 m take-off altitude).
+        flying = gcs.wait(lambda m: m.alt > home.altitude + 1500, ("GPS_RAW_INT",), 10.0, "GPS 1.5 m up")
         stack.kill_autopilot()
         time.sleep(2.0)  # the server goes on alone: motors stopped, the vehicle falls and lands
         assert stack.sim.poll() is None

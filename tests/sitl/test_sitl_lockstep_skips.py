@@ -63,12 +63,15 @@ def test_skipped_answers_one_in_250_and_a_burst_of_ten_never_stop_the_lockstep(t
         assert all(b - a == FRAME_US for a, b in itertools.pairwise(times)), (
             "every frame follows the last by one frame period: nothing lost, nothing doubled"
         )
-        # After a skipped answer, the next frame came no sooner than the timeout (it waited) and
-        # not much later (it stepped on): at most the timeout lost per skip, plus scheduling slack.
+        # After a skipped answer, the next frame came after a good part of the timeout (it waited; a
+        # server that did not wait sends it within milliseconds) and not much later (it stepped on): at
+        # most the timeout lost per skip, plus scheduling slack. The gap is measured between arrivals
+        # here, so a skipped frame read late (this process descheduled for 46 ms, on a loaded machine)
+        # shortens it: the lower bound is half the timeout.
         for (_, arrived, skipped), (_, next_arrived, _) in itertools.pairwise(seen):
             if skipped:
                 gap = next_arrived - arrived
-                assert TIMEOUT_S * 0.9 <= gap < TIMEOUT_S + 5.0, gap
+                assert TIMEOUT_S * 0.5 <= gap < TIMEOUT_S + 5.0, gap
 
         status = truth.wait_for(lambda p: p["pacing"].get("unanswered_frames", 0) >= 13, 10.0)
         assert status["status"] == "running" and status["pacing"]["lockstep"]

@@ -78,17 +78,19 @@ def header(page) -> dict:
         passes: window.tethersimDashboard.passes,
         draws: JSON.parse(JSON.stringify(window.tethersimDashboard.draws)),
         last: window.tethersimDashboard.last.vehicle,
+        histories: window.tethersimDashboard.histories,
         t: window.tethersimDashboard.last.t})""")
 
 
 def chart_data(page, chart: str, since: float) -> dict:
     """A chart's buffered values after wall time `since` (s), and how often they moved there as the page
-    judges it (`moved` in dashboard.js: appeared, disappeared, or changed beyond 1e-4)."""
+    judges it (`moved` in dashboard.js: appeared, disappeared, or changed beyond 1e-4; a buffer's first
+    values appear)."""
     return page.evaluate("""([id, since]) => {
         const b = window.tethersimDashboard.buffers[id];
         const moved = (a, c) => (typeof a === "number" && typeof c === "number")
             ? Math.abs(c - a) > 1e-4 * Math.max(1, Math.abs(a)) : a !== c;
-        let moves = 0;
+        let moves = b && b.x.length && b.x[0] > since * 1000 ? 1 : 0;
         const values = [];
         for (let k = 1; b && k < b.x.length; k++) {
             if (b.x[k] <= since * 1000) continue;
@@ -139,15 +141,17 @@ def test_choose_the_second_vehicle_and_see_its_data_redrawing_only_what_changed(
                 # Redraw only what changed: drone1's motors (all zero) and mode stand still, so those
                 # charts are redrawn for a change only when their data moved (a frame built while the
                 # truth was over a second old, under a loaded machine, leaves the motors out: a gap is
-                # a change), otherwise only to slide their time axis (once a second at most), while
-                # the frames come at 10 Hz and other charts move.
+                # a change; so is a buffer built afresh, by a history after a reconnection or by the
+                # motors' traces appearing after such a gap), otherwise only to slide their time axis
+                # (once a second at most), while the frames come at 10 Hz and other charts move.
                 time.sleep(4.0)
                 steady = header(page)
                 assert steady["passes"] > first["passes"] and steady["frames"] > first["frames"]
                 for chart in ("motors", "mode"):
                     data = chart_data(page, chart, first["t"] - 1.0)  # a draw follows its change within 1 s
-                    assert redraws(steady, first, chart, "changed") <= data["moves"], (chart, steady["draws"],
-                                                                                         data)
+                    histories = steady["histories"] - first["histories"]
+                    assert redraws(steady, first, chart, "changed") <= data["moves"] + histories, (
+                        chart, steady["draws"], data, histories)
                     assert redraws(steady, first, chart, "slid") <= 5.0 + 1, (chart, steady["draws"])
                 motors = chart_data(page, "motors", first["t"])["values"]
                 assert any(v is not None for v in motors) and all(v in (0, None) for v in motors), motors

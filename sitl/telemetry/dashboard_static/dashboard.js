@@ -38,9 +38,10 @@ const CHARTS = [
 ];
 
 // For tests and the curious: passes (draw calls, one per animation frame with news), and per chart
-// (and "view3d") how often it was redrawn because its values changed and because its time axis slid.
+// (and "view3d") how often it was redrawn because its values changed and because its time axis slid;
+// histories: how many the server sent (each rebuilds every chart's buffer: a change for each).
 const state = {frames: 0, last: null, vehicle: null, socket: null, drawPending: false, buffers: {}, trail: [],
-               passes: 0, draws: {}, drawn3d: null};
+               passes: 0, draws: {}, drawn3d: null, histories: 0};
 
 function count(id, reason) {
   const c = state.draws[id] = state.draws[id] || {changed: 0, slid: 0};
@@ -227,6 +228,7 @@ function scheduleDraw() {
 function onMessage(event) {
   const message = JSON.parse(event.data);
   if (message.type === "history") {
+    state.histories += 1;
     resetBuffers();
     state.vehicle = message.vehicle;
     for (const f of message.frames) addFrame(f);
