@@ -15,7 +15,7 @@ import logging
 import math
 import selectors
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -253,6 +253,23 @@ class _Finished(Exception):
     """The timeline is done (or the run must stop): leave the frame loop."""
 
 
+class _Unobserved(Mapping):
+    """The observation of a frame whose truth the runner did not wait for: reading it is a bug."""
+
+    def __getitem__(self, key: str) -> float | bool:
+        raise RuntimeError(f"the timeline read '{key}' at a frame it said time alone decides")
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(())
+
+    def __len__(self) -> int:
+        return 0
+
+
+_UNOBSERVED = _Unobserved()
+_UNKNOWN_POSITION = np.full(3, math.nan)
+
+
 class VehicleRun:
     """One vehicle's run on the real stack: its server, autopilot, gate, ground station and timeline.
 
@@ -307,6 +324,7 @@ class VehicleRun:
         self.selector: selectors.BaseSelector | None = None
         self.codes: dict = {}
         self.state = {"due": 0, "latest": None, "frames": 0, "no_estimate": 0, "missing_times": []}
+        self.unawaited: list[int] = []  # due frames released without waiting for their truth
         self.last_check = 0.0
 
     # ---- start-up -------------------------------------------------------------------------------
@@ -414,6 +432,17 @@ class VehicleRun:
                 if latest is None or t >= latest["time_usec"]:
                     state["latest"] = sample
 
+    def _collect_unawaited(self) -> None:
+        """Count the frames released without their truth whose truth never came. Zenoh delivers one
+        publisher's samples in order, so all before the last one taken have been read by now."""
+        latest = self.state["latest"]
+        final = latest["time_usec"] if latest is not None else 0
+        lost = [t for t in self.unawaited if t <= final and t not in self.truths]
+        if lost:
+            self.missing += len(lost)
+            self.state["missing_times"] = sorted(self.state["missing_times"] + lost)
+        self.unawaited.clear()
+
     def on_frame(self, t_usec: int) -> None:
         state, gcs, server, timeline = self.state, self.gcs, self.server, self.timeline
         state["frames"] += 1
@@ -429,6 +458,16 @@ class VehicleRun:
             self.take_truth(t_usec, 0.0)
             return
         state["due"] = next_due(state["due"], self.interval_us, t_usec)
+        now = t_usec * 1e-6
+        if not (timeline.needs_observation(now) or now >= self.limit_s - 1e-9):
+            # Time alone decides this frame (a hold running, say): release it without waiting for its
+            # truth, which the recording takes when it comes (Zenoh's latency, ~0.8 ms here, was a
+            # third of a run's wall time).
+            self.take_truth(t_usec, 0.0)
+            self.unawaited.append(t_usec)
+            timeline.update(now, _UNOBSERVED, _UNKNOWN_POSITION, self.pilot, _UNKNOWN_POSITION)
+            self._after_update(now, state["latest"])
+            return
         self.take_truth(t_usec, TRUTH_WAIT_S)
         latest = state["latest"]
         if latest is None or latest["time_usec"] != t_usec:
@@ -440,7 +479,6 @@ class VehicleRun:
                 None if latest is None else latest["time_usec"],
             )
             return
-        now = t_usec * 1e-6
         observation, position = _observation(latest, timeline, self.gear_height)
         believed = position
         if not np.all(np.isnan(timeline.target)):
@@ -460,9 +498,14 @@ class VehicleRun:
         timeline.update(now, observation, position, self.pilot, believed)
         if not np.array_equal(before, timeline.target, equal_nan=True):
             self.targets.append((t_usec, timeline.target.copy()))
+        self._after_update(now, latest)
+
+    def _after_update(self, now: float, latest: dict | None) -> None:
+        """What follows the timeline at every frame it saw: progress, and whether the run ends."""
+        timeline = self.timeline
         if self.progress is not None:
             self.progress(now)
-        if latest.get("status") == "diverged":
+        if latest is not None and latest.get("status") == "diverged":
             raise _Finished(f"the physics diverged: {latest.get('status_detail', '')}")
         if (self.end_s is None and timeline.done) or now >= self.limit_s - 1e-9:
             raise _Finished(
@@ -479,6 +522,7 @@ class VehicleRun:
             self.codes = self.stack.stop()
         gcs, gate = self.gcs, self.gate
         gcs.poll()
+        self._collect_unawaited()
         gate.close()
         gcs.close()
         if self.feed is not None:
