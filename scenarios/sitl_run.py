@@ -443,6 +443,21 @@ class VehicleRun:
             self.state["missing_times"] = sorted(self.state["missing_times"] + lost)
         self.unawaited.clear()
 
+    def _estimate(self, t_usec: int) -> np.ndarray | None:
+        """What the autopilot believed one frame ago (NED): the estimate it sent after answering that
+        frame; None if it did not come within ESTIMATE_WAIT_S (counted)."""
+        gcs = self.gcs
+        wanted = t_usec - self.server.frame_us
+        gcs.wait(lambda: True if gcs.estimate_usec >= wanted else None, ESTIMATE_WAIT_S)
+        if gcs.estimate_usec < wanted:
+            self.state["no_estimate"] += 1
+            return None
+        # Horizontal from its latitude and longitude; vertical from its altitude above its home, the
+        # reference take-off and go-to altitudes are sent in.
+        latitude, longitude, amsl, relative = gcs.estimate
+        north, east, _ = self.frame.to_ned(latitude, longitude, amsl)
+        return np.array([north, east, self.home[2] - relative])
+
     def on_frame(self, t_usec: int) -> None:
         state, gcs, server, timeline = self.state, self.gcs, self.server, self.timeline
         state["frames"] += 1
@@ -459,13 +474,18 @@ class VehicleRun:
             return
         state["due"] = next_due(state["due"], self.interval_us, t_usec)
         now = t_usec * 1e-6
-        if not (timeline.needs_observation(now) or now >= self.limit_s - 1e-9):
-            # Time alone decides this frame (a hold running, say): release it without waiting for its
-            # truth, which the recording takes when it comes (Zenoh's latency, ~0.8 ms here, was a
-            # third of a run's wall time).
+        ending = now >= self.limit_s - 1e-9
+        estimate = None
+        if (ending or timeline.needs_observation(now)) and not np.all(np.isnan(timeline.target)):
+            estimate = self._estimate(t_usec)
+        if not (ending or timeline.needs_observation(now, estimate)):
+            # Time (and the autopilot's estimate) alone decide this frame, a hold running or a climb
+            # not done: release it without waiting for its truth, which the recording takes when it
+            # comes (Zenoh's latency, ~0.8 ms here, was a third of a run's wall time).
             self.take_truth(t_usec, 0.0)
             self.unawaited.append(t_usec)
-            timeline.update(now, _UNOBSERVED, _UNKNOWN_POSITION, self.pilot, _UNKNOWN_POSITION)
+            believed = _UNKNOWN_POSITION if estimate is None else estimate
+            timeline.update(now, _UNOBSERVED, _UNKNOWN_POSITION, self.pilot, believed)
             self._after_update(now, state["latest"])
             return
         self.take_truth(t_usec, TRUTH_WAIT_S)
@@ -481,19 +501,9 @@ class VehicleRun:
             return
         observation, position = _observation(latest, timeline, self.gear_height)
         believed = position
-        if not np.all(np.isnan(timeline.target)):
-            # What the autopilot believed one frame ago: the estimate it sent after answering it.
-            wanted = t_usec - server.frame_us
-            gcs.wait(lambda: True if gcs.estimate_usec >= wanted else None, ESTIMATE_WAIT_S)
-            if gcs.estimate_usec >= wanted:
-                # Horizontal from its latitude and longitude; vertical from its altitude above its
-                # home, the reference take-off and go-to altitudes are sent in.
-                latitude, longitude, amsl, relative = gcs.estimate
-                north, east, _ = self.frame.to_ned(latitude, longitude, amsl)
-                believed = np.array([north, east, self.home[2] - relative])
-                observation["reached"] = timeline.reached(believed)
-            else:
-                state["no_estimate"] += 1
+        if estimate is not None:
+            believed = estimate
+            observation["reached"] = timeline.reached(believed)
         before = timeline.target.copy()
         timeline.update(now, observation, position, self.pilot, believed)
         if not np.array_equal(before, timeline.target, equal_nan=True):

@@ -94,10 +94,11 @@ class Timeline:
         vertical = 0.0 if math.isnan(t[2]) else abs(position[2] - t[2])
         return horizontal < self.acceptance[0] and vertical < self.acceptance[1]
 
-    def needs_observation(self, now: float) -> bool:
-        """Whether update(now) may read the observation, the true position or the estimate; False only
-        where what it does at `now` depends on the time alone: a timed step (hold, wait) still running,
-        a refused step's retry not due yet, a step whose `at` has not come. A lockstep runner need not
+    def needs_observation(self, now: float, believed: np.ndarray | None = None) -> bool:
+        """Whether update(now, ..., believed) may read the observation or the true position; False only
+        where what it does at `now` depends on the time (and the estimate `believed`, when given) alone:
+        a timed step (hold, wait) still running, a refused step's retry not due yet, a step whose `at`
+        has not come, a take-off or go-to the estimate shows not done yet. A lockstep runner need not
         wait for the truth of such a frame before releasing it: the decisions are the same."""
         if self.done:
             return False
@@ -106,6 +107,8 @@ class Timeline:
             return not (now < self.retry_at - 1e-9 or (step.at is not None and now < step.at - 1e-9))
         if step.action in ("hold", "wait"):
             return now - self.phase_since >= step.args["duration"] - 1e-9  # it ends: the next step acts
+        if step.action in ("takeoff", "goto") and step.args.get("wait", True) and believed is not None:
+            return self._finished(step, now, {}, believed)  # done: the next step acts
         return True
 
     def update(

@@ -3,8 +3,9 @@ thing without the observation, so a lockstep runner may release that frame witho
 
 Checked against the timeline itself given the observation at every frame: two timelines fly the same
 made-up flight side by side, one always observing, the other handed an observation that raises when
-read (and a NaN position) wherever needs_observation says False. Their commands, targets, events and
-step records must be the same frame for frame, and the second must really have skipped frames.
+read (and a NaN position) wherever needs_observation, given the autopilot's estimate, says False.
+Their commands, targets, events and step records must be the same frame for frame, and the second
+must really have skipped frames.
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ def flight(t: float) -> tuple[dict, np.ndarray]:
 
 STEPS = (
     Step("arm"),
-    Step("takeoff", {"altitude": 5.0, "wait": False}, at=2.5),  # placed from the true position
+    Step("takeoff", {"altitude": 5.0}, at=2.5),  # placed from the true position; done by the estimate
     Step("wait_until", {"condition": "altitude > 4.5"}),
     Step("hold", {"duration": 6.0}, name="hold"),
     Step("set_param", {"name": "MPC_XY_VEL_MAX", "value": 3.0}, at=14.0),
@@ -105,12 +106,13 @@ def fly(skip: bool) -> tuple[Pilot, Timeline, list, int]:
     targets, skipped = [], 0
     for k in range(int(60.0 / FRAME_S)):
         now = clock[0] = k * FRAME_S
-        if skip and not timeline.needs_observation(now):
+        estimate = flight(now - FRAME_S)[1] + 0.05  # the autopilot's belief: a frame old, a bit off
+        if skip and not timeline.needs_observation(now, estimate):
             skipped += 1
-            timeline.update(now, Unobserved(), np.full(3, math.nan), pilot, np.full(3, math.nan))
+            timeline.update(now, Unobserved(), np.full(3, math.nan), pilot, estimate)
         else:
             observation, position = flight(now)
-            timeline.update(now, observation, position, pilot, position)
+            timeline.update(now, observation, position, pilot, estimate)
         targets.append(tuple(timeline.target))
         if timeline.done:
             break
@@ -126,7 +128,7 @@ def test_frames_said_to_need_no_observation_are_decided_the_same_without_it():
     assert s_timeline.events == o_timeline.events
     assert [(r.started, r.finished, r.outcome) for r in s_timeline.records] == [
         (r.started, r.finished, r.outcome) for r in o_timeline.records]
-    # The holds, the wait, the arm's retry and the `at` steps' waits: most of the flight.
+    # The climb, the holds, the wait, the arm's retry and the `at` steps' waits: most of the flight.
     assert skipped > 0.5 * len(o_targets), (skipped, len(o_targets))
     assert observing.arms == 2  # the refusal was retried
 

@@ -81,8 +81,10 @@ def test_skipped_answers_one_in_250_and_a_burst_of_ten_never_stop_the_lockstep(t
         session.close()
         assert server.stop() == 0, server.log
     summary = json.loads(server.summary.read_text())
-    # 13 skips; the last frame before the close may also have gone unanswered once more.
-    assert summary["unanswered_frames"] in (13, 14), summary
+    # 13 skips; the last frame before the close may also have gone unanswered once more, and on a
+    # loaded machine an answer can come later than the timeout (this process stalled 0.25 s): the
+    # server steps on there too, and the late answer then counts as stale.
+    assert 13 <= summary["unanswered_frames"] <= 14 + summary["stale_answers"], summary
     assert summary["unanswered_episodes"] >= 4
     assert "stepping on without it" in server.log and "the autopilot answers again" in server.log
 
