@@ -5,10 +5,11 @@ Why: in lockstep the physics server steps only when the autopilot answers a fram
 station's commands arrive whenever the network delivers them, so their effect would land on a
 frame that depends on the machine's timing and two runs would differ. The gate sits between the
 server and the autopilot (the autopilot connects to the gate, the gate to the server) and, before
-passing on the HIL_SENSOR of time t, lets the runner look at the truth of time t and send what the
-timeline asks for (a command, waiting for its acknowledgement; a fault, waiting for the server to
-queue it). Commands thus act between two known frames, whatever the timing. Nothing is changed on
-the wire; HIL_ACTUATOR_CONTROLS are read on the way back for the armed flag.
+passing on the HIL_SENSOR of time t, lets the runner look at the truth of time t (when the timeline
+needs it) and send what the timeline asks for (a command, waiting for its acknowledgement; a fault,
+waiting for the server to queue it). Commands thus act between two known frames, whatever the
+timing. Nothing is changed on the wire; HIL_ACTUATOR_CONTROLS are read on the way back for the armed
+flag.
 
 The gate is on the lockstep's serial path (server -> gate -> autopilot and back), so it frames the
 hot messages with mavlink_wire's HotParser, as the autopilot does (the same messages and bytes as

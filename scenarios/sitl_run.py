@@ -2,8 +2,9 @@
 
 The physics server and the autopilot run as child processes (scenarios/stack.py); the autopilot
 reaches the server through the runner's lockstep gate (scenarios/hil_gate.py). At every frame that
-carries a truth sample the runner waits for that sample (Zenoh), evaluates the timeline on it and
-sends what it asks for over MAVLink (scenarios/gcs.py) or Zenoh (faults), then releases the frame.
+carries a truth sample the runner evaluates the timeline, waiting first for that sample (Zenoh)
+unless time and the autopilot's estimate alone decide the step (Timeline.needs_observation), sends
+what it asks for over MAVLink (scenarios/gcs.py) or Zenoh (faults), then releases the frame.
 Decisions therefore depend only on simulated time and state: with the same seed two runs give the
 same time series, byte for byte. The time series is the server's truth; the mode column comes from
 the autopilot's heartbeats, put on the simulated clock.
