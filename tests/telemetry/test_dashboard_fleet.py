@@ -27,7 +27,9 @@ from test_dashboard import ARTIFACTS, CHROMIUM_FLAGS, find_chromium
 os.environ.setdefault("MAVLINK20", "1")  # the vehicles speak MAVLink 2; before mavutil loads
 from pymavlink import mavutil
 
-pytestmark = pytest.mark.integration
+# Alone: a page of ten live charts in Chromium beside two stacks needs the machine. Beside the other
+# worker's tests it took 95 - 148 s (38 s alone), and once the page did not answer a click in 30 s.
+pytestmark = [pytest.mark.integration, pytest.mark.serial]
 M = mavutil.mavlink
 
 
