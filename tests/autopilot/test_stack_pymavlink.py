@@ -53,6 +53,19 @@ def stack(tmp_path, request):
     s.stop()
 
 
+@pytest.fixture(params=["px4", "ardupilot"])
+def patient_stack(tmp_path, request):
+    """A stack whose autopilot waits 60 s (its longest) before it disarms an armed vehicle that has not
+    taken off (COM_DISARM_PRFLT, 10 s by default): a test that sends refused commands between arming and
+    taking off spends round trips of wall time there, and at the tests' paced 8x a loaded machine's
+    1.25 s of wall is the whole default (a clean-clone run disarmed before its valid take-off)."""
+    s = Stack(tmp_path, personality=request.param, autopilot_args=("--param", "COM_DISARM_PRFLT=60"))
+    gcs = Gcs.of(s)
+    yield s, gcs
+    gcs.close()
+    s.stop()
+
+
 def home_of(gcs):
     msg = gcs.wait(lambda m: True, ("HOME_POSITION",), 30.0, "HOME_POSITION")
     return msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3
@@ -155,8 +168,8 @@ def test_params_takeoff_hold_reposition_land_autodisarm(stack):
     assert any("Disarmed" in t for t in gcs.texts)
 
 
-def test_bad_input_is_refused_and_the_hover_holds(stack):
-    s, gcs = stack
+def test_bad_input_is_refused_and_the_hover_holds(patient_stack):
+    s, gcs = patient_stack
     gcs.connect()
     lat0, lon0, alt0 = home_of(gcs)
     names = NAMES[s.personality]
