@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from closed_loop import ClosedLoop
+from closed_loop import SENSOR_DT, ClosedLoop
 
 from autopilot_bridge import geo
 from autopilot_bridge import mission as m
@@ -329,3 +329,18 @@ def test_takeoff_beyond_the_tether_is_denied_and_below_the_minimum_uses_the_mini
     minimum = cl.stack.params["MIS_TAKEOFF_ALT"]
     assert abs(cl.stack.navigator.takeoff_target[2] - (c.home.position[2] - minimum)) < 1e-9
     assert any(t == f"Using minimum takeoff altitude: {minimum:.2f} m" for _, t in c.texts)
+
+
+def test_armed_on_the_ground_without_a_take_off_disarms_after_com_disarm_prflt():
+    """PX4's COM_DISARM_PRFLT: an armed vehicle that never takes off disarms after that long (10 s)."""
+    cl = ClosedLoop()
+    c = cl.stack.commander
+    assert cl.run(10.0, until=lambda l: l.stack.commander.preflight_failure() is None)
+    assert c.params["COM_DISARM_PRFLT"] == 10.0
+    assert c.arm().accepted
+    armed_at = cl.steps
+    assert not cl.run(9.5, until=lambda l: not l.stack.commander.armed)  # still armed at 9.5 s
+    assert cl.run(1.5, until=lambda l: not l.stack.commander.armed)
+    assert 9.5 <= (cl.steps - armed_at) * SENSOR_DT <= 10.6
+    assert any("Disarmed: no takeoff" in text for _, text in c.texts)
+    assert np.all(cl.commands == 0.0)
