@@ -476,10 +476,12 @@ class VehicleRun:
         state["due"] = next_due(state["due"], self.interval_us, t_usec)
         now = t_usec * 1e-6
         ending = now >= self.limit_s - 1e-9
+        needs_truth = ending or timeline.needs_observation(now)
         estimate = None
-        if (ending or timeline.needs_observation(now)) and not np.all(np.isnan(timeline.target)):
+        if needs_truth and not np.all(np.isnan(timeline.target)):
             estimate = self._estimate(t_usec)
-        if not (ending or timeline.needs_observation(now, estimate)):
+            needs_truth = ending or timeline.needs_observation(now, estimate)
+        if not needs_truth:
             # Time (and the autopilot's estimate) alone decide this frame, a hold running or a climb
             # not done: release it without waiting for its truth, which the recording takes when it
             # comes (Zenoh's latency, ~0.8 ms here, was a third of a run's wall time).

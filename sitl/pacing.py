@@ -75,8 +75,7 @@ class PacingStats:
         reports them, and a lockstep run adds no paced frame after its start."""
         if self._percentiles_at != self.paced_frames:
             self._percentiles_at = self.paced_frames
-            self._percentiles = self.lateness_percentiles((0.5, 0.99, 0.999)) if self.paced_frames else (
-                0.0, 0.0, 0.0)
+            self._percentiles = self.lateness_percentiles((0.5, 0.99, 0.999))  # zeros before any
         return self._percentiles
 
     def as_dict(self) -> dict:

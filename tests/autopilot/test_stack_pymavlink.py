@@ -44,13 +44,17 @@ NAMES = {
 REFUSED = (M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED)  # PX4 denies; ArduPilot mostly fails
 
 
-@pytest.fixture(params=["px4", "ardupilot"])
-def stack(tmp_path, request):
-    s = Stack(tmp_path, personality=request.param)
+def _stack_and_gcs(tmp_path, personality: str, autopilot_args: tuple[str, ...] = ()):
+    s = Stack(tmp_path, personality=personality, autopilot_args=autopilot_args)
     gcs = Gcs.of(s)
     yield s, gcs
     gcs.close()
     s.stop()
+
+
+@pytest.fixture(params=["px4", "ardupilot"])
+def stack(tmp_path, request):
+    yield from _stack_and_gcs(tmp_path, request.param)
 
 
 @pytest.fixture(params=["px4", "ardupilot"])
@@ -59,11 +63,7 @@ def patient_stack(tmp_path, request):
     taken off (COM_DISARM_PRFLT, 10 s by default): a test that sends refused commands between arming and
     taking off spends round trips of wall time there, and at the tests' paced 8x a loaded machine's
     1.25 s of wall is the whole default (a clean-clone run disarmed before its valid take-off)."""
-    s = Stack(tmp_path, personality=request.param, autopilot_args=("--param", "COM_DISARM_PRFLT=60"))
-    gcs = Gcs.of(s)
-    yield s, gcs
-    gcs.close()
-    s.stop()
+    yield from _stack_and_gcs(tmp_path, request.param, ("--param", "COM_DISARM_PRFLT=60"))
 
 
 def home_of(gcs):

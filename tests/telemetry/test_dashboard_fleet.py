@@ -86,12 +86,11 @@ def header(page) -> dict:
 
 def chart_data(page, chart: str, since: float) -> dict:
     """A chart's buffered values after wall time `since` (s), and how often they moved there as the page
-    judges it (`moved` in dashboard.js: appeared, disappeared, or changed beyond 1e-4; a buffer's first
-    values appear)."""
+    judges it (its own `moved`: appeared, disappeared, or changed beyond 1e-4; a buffer's first values
+    appear)."""
     return page.evaluate("""([id, since]) => {
         const b = window.tethersimDashboard.buffers[id];
-        const moved = (a, c) => (typeof a === "number" && typeof c === "number")
-            ? Math.abs(c - a) > 1e-4 * Math.max(1, Math.abs(a)) : a !== c;
+        const moved = window.tethersimDashboard.moved;
         let moves = b && b.x.length && b.x[0] > since * 1000 ? 1 : 0;
         const values = [];
         for (let k = 1; b && k < b.x.length; k++) {

@@ -48,6 +48,7 @@ function count(id, reason) {
   c[reason] += 1;
 }
 window.tethersimDashboard = state;
+state.moved = moved;  // what counts as a change, for tests that judge the redraws as the page does
 
 function resetBuffers() {
   state.buffers = {};
