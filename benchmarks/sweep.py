@@ -11,6 +11,11 @@ rows equal the one-worker sweep's (all columns but wall time and directory) and 
 of each worker count over one worker with the machine's load, and the CPU time each sweep used (its
 process and workers: work a worker repeats shows there even when the load hides it in the wall
 time); `--strict` exits 1 unless the rows agree and 2 workers give at least 1.8x.
+
+Before each repeat it measures the machine's own ceiling for two processes: a fixed pure-Python loop
+alone, then two copies of it at once (fresh processes). On a host whose two virtual CPUs do not run
+two processes at full speed each (this KVM guest gave 1.3 - 1.7x), no sweep can do better than that
+ratio, whatever the sweep does; the speed-up is printed against it as well.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import multiprocessing
 import os
 import resource
 import statistics
@@ -51,6 +57,29 @@ def child(runs: int, workers: int, out: Path) -> None:
     print(json.dumps({"wall": wall, "cpu": cpu}))
 
 
+def _busy_loop(_: int = 0) -> float:
+    """CPU seconds of wall for a fixed pure-Python loop (about half a second on this machine)."""
+    start = time.perf_counter()
+    total = 0
+    for i in range(6_000_000):
+        total += i * i
+    return time.perf_counter() - start
+
+
+def machine_ceiling(pairs: int = 3) -> float:
+    """The speed-up two processes can have on this machine now: one loop alone against two at once,
+    median of `pairs` measurements (1.0: no parallelism; 2.0: two full cores)."""
+    context = multiprocessing.get_context("fork")
+    ratios = []
+    for _ in range(pairs):
+        with context.Pool(1) as pool:
+            alone = pool.apply(_busy_loop)
+        with context.Pool(2) as pool:
+            together = pool.map(_busy_loop, [0, 1], chunksize=1)
+        ratios.append(2.0 * alone / max(together))
+    return statistics.median(ratios)
+
+
 def rows(results: Path) -> list[dict[str, str]]:
     with open(results, encoding="utf-8", newline="") as handle:
         table = [{k: v for k, v in row.items() if k not in VOLATILE} for row in csv.DictReader(handle)]
@@ -77,7 +106,9 @@ def main() -> int:
     cpus: dict[int, list[float]] = {w: [] for w in workers_list}
     agree = True
     reference: list[dict[str, str]] | None = None
+    ceilings: list[float] = []
     for repeat in range(args.repeats):
+        ceilings.append(machine_ceiling())
         for workers in workers_list:
             out = base / f"workers_{workers}_{repeat}"
             argv = [sys.executable, __file__, "--child", str(workers), "--runs", str(args.runs),
@@ -93,11 +124,18 @@ def main() -> int:
                 agree = False
                 print(f"  MISMATCH: the {workers}-worker sweep's rows differ from the 1-worker sweep's")
     one = statistics.median(walls[1])
+    ceiling = statistics.median(ceilings)
+    print(f"  the machine's ceiling for 2 processes (a pure-Python loop alone against two at once): "
+          f"x{ceiling:.2f} (repeats {', '.join(f'{c:.2f}' for c in ceilings)})")
     for workers in workers_list:
         wall = statistics.median(walls[workers])
         print(f"  {workers} worker{'s' if workers > 1 else ' '}: {wall:6.2f} s wall "
               f"({wall / args.runs:.2f} s a run; repeats {', '.join(f'{w:.2f}' for w in walls[workers])}), "
               f"speed-up x{one / wall:.2f}; CPU {statistics.median(cpus[workers]):.2f} s")
+        if workers == 2:
+            below = ceiling < FLOOR_2_WORKERS
+            print(f"  2 workers' speed-up against the machine's ceiling: {one / wall / ceiling:.2f}"
+                  f"{'; the ceiling is below the floor: no sweep can show it in this run' if below else ''}")
     print(f"  rows identical to the 1-worker sweep: {'yes' if agree else 'NO'}; "
           f"load average {os.getloadavg()[0]:.2f} after")
     passed = agree and (2 not in walls or one / statistics.median(walls[2]) >= FLOOR_2_WORKERS)
