@@ -73,10 +73,17 @@ class Result(_Verdicts):
 
 
 class StderrProgress:
-    """A one-line progress indicator on stderr, refreshed at most every half second of wall time."""
+    """A one-line progress indicator on stderr, refreshed at most every half second of wall time.
 
-    def __init__(self, label: str, total_s: float | None, enabled: bool = True) -> None:
+    `at_least`: the total is a lower bound (steps that wait for the vehicle add time no file states),
+    shown as `/ 30+ s`, and left out once the flight has passed it, rather than `t = 45 / 30 s`.
+    """
+
+    def __init__(
+        self, label: str, total_s: float | None, enabled: bool = True, at_least: bool = False
+    ) -> None:
         self.label, self.total, self.enabled = label, total_s, enabled and sys.stderr is not None
+        self.at_least = at_least
         self.last = 0.0
         self.start = time.monotonic()
 
@@ -85,7 +92,8 @@ class StderrProgress:
         if not self.enabled or now - self.last < 0.5:
             return
         self.last = now
-        total = f" / {self.total:.0f}" if self.total else ""
+        shown = self.total and (not self.at_least or sim_time <= self.total)
+        total = f" / {self.total:.0f}{'+' if self.at_least else ''}" if shown else ""
         rate = sim_time / max(now - self.start, 1e-9)
         print(
             f"\r{self.label}: t = {sim_time:6.1f}{total} s of simulation ({rate:.1f}x real time)",
@@ -100,7 +108,8 @@ class StderrProgress:
 
 
 def expected_length(scenario: Scenario) -> float | None:
-    """A guess of the simulated duration, for the progress line: the duration, or the sum of waits."""
+    """A guess of the simulated duration, for the progress line: the duration, or the sum of waits
+    (a lower bound: a take-off or a wait for a condition takes what the flight takes)."""
     if scenario.duration is not None:
         return scenario.duration
     total = 0.0
@@ -138,7 +147,9 @@ def run(
     if callable(progress):
         ticker = progress
     elif progress:
-        indicator = StderrProgress(f"{scenario.name} ({mode})", expected_length(scenario))
+        indicator = StderrProgress(
+            f"{scenario.name} ({mode})", expected_length(scenario), at_least=scenario.duration is None
+        )
         ticker = indicator
     else:
         ticker = None

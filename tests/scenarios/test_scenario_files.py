@@ -168,3 +168,24 @@ def test_a_scenario_built_in_code_is_checked_the_same_way() -> None:
     assert changed.autopilot_params()["MPC_XY_P"] == 1.2
     with pytest.raises(ScenarioError, match=r"tether\.damping: expected a number"):
         scenario.with_values({"tether.damping": "soft"})
+
+
+def test_the_progress_line_gives_a_lower_bound_as_such_and_drops_it_once_passed(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The hover's holds sum to 30 s, but its take-off and landing take what they take: the line says
+    `/ 30+ s` and stops showing a total the flight has passed (it once read `t = 45.1 / 30 s`)."""
+    from scenarios.runner import StderrProgress, expected_length
+
+    hover = Scenario.load(LIBRARY / "hover.toml")
+    assert hover.duration is None and expected_length(hover) == 30.0
+    line = StderrProgress("hover (sitl)", expected_length(hover), at_least=True)
+    line(12.0)
+    assert "t =   12.0 / 30+ s of simulation" in capsys.readouterr().err
+    line.last = 0.0  # past the half-second refresh limit
+    line(45.1)
+    shown = capsys.readouterr().err
+    assert "t =   45.1 s of simulation" in shown and "/ 30" not in shown
+    fixed = StderrProgress("fixed", 20.0)  # a scenario with a duration stops there: an exact total
+    fixed(15.0)
+    assert "t =   15.0 / 20 s of simulation" in capsys.readouterr().err
