@@ -1,13 +1,14 @@
 """Sitl mode: the whole stack in lockstep, the runner as a scripted ground station over real MAVLink.
 
-The physics server and the autopilot run as child processes (scenarios/stack.py); the autopilot
-reaches the server through the runner's lockstep gate (scenarios/hil_gate.py). At every frame that
-carries a truth sample the runner evaluates the timeline, waiting first for that sample (Zenoh)
-unless time and the autopilot's estimate alone decide the step (Timeline.needs_observation), sends
-what it asks for over MAVLink (scenarios/gcs.py) or Zenoh (faults), then releases the frame.
-Decisions therefore depend only on simulated time and state: with the same seed two runs give the
-same time series, byte for byte. The time series is the server's truth; the mode column comes from
-the autopilot's heartbeats, put on the simulated clock.
+The physics server and the autopilot run as child processes (scenarios/stack.py) and talk directly;
+the server holds its frames for the runner (sitl/frame_hold.py). At every frame that carries a truth
+sample the runner evaluates the timeline on that frame's truth, which comes with the held frame,
+sends what it asks for over MAVLink (scenarios/gcs.py) or Zenoh (faults), then releases the frames
+up to the next one the timeline may act on: where time alone decides (a hold running, an `at` not
+come: Timeline.needs_observation) the server runs through without stopping. Decisions therefore
+depend only on simulated time and state: with the same seed two runs give the same time series,
+byte for byte. The time series is the server's truth (Zenoh); the mode column comes from the
+autopilot's heartbeats, put on the simulated clock.
 """
 
 from __future__ import annotations
@@ -25,16 +26,16 @@ import numpy as np
 from autopilot_bridge.face_ardupilot import ALIASES as ARDUPILOT_ALIASES
 from scenarios import stack as stack_module
 from scenarios.gcs import RESULT_NAMES, GroundStation
-from scenarios.hil_gate import HilGate
+from scenarios.hold_client import HoldClient
 from scenarios.recording import Recording, Sample, on_ground
 from scenarios.spec import PARAM_SPECS, Scenario
 from scenarios.timeline import Timeline
 from scenarios.truth_feed import TruthFeed
-from sitl import faults, ground_winch
+from sitl import faults, ground_winch, json_text
 from sitl.geodesy import Geodetic, LocalFrame
 
 log = logging.getLogger("scenarios.sitl")
-TRUTH_WAIT_S = 10.0  # wall seconds to wait for the truth of a frame before counting it missing
+TRUTH_WAIT_S = 10.0  # wall seconds to wait at the end for truth samples Zenoh has not delivered yet
 MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE = 400, 22, 176
 MAV_CMD_DO_REPOSITION, MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE = 192, 511, 512
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
@@ -272,7 +273,7 @@ _UNKNOWN_POSITION = np.full(3, math.nan)
 
 
 class VehicleRun:
-    """One vehicle's run on the real stack: its server, autopilot, gate, ground station and timeline.
+    """One vehicle's run on the real stack: its server, autopilot, frame hold, ground station, timeline.
 
     `start()` brings the stack up; `handle(tag)` serves one ready socket of it (the caller's selector
     holds every vehicle's sockets, tagged `(self, what)`); once `done`, `finish()` stops the stack and
@@ -319,13 +320,14 @@ class VehicleRun:
         self.gcs = GroundStation(ports.gcs, ports.autopilot_gcs, out_dir / "flight.tlog",
                                  system_id=params.get_int("MAV_SYS_ID"))
         self.gcs.c_cast = scenario.personality == "ardupilot"
-        self.gate = HilGate(self.stack.ports.gate, self.stack.ports.sim)
+        self.hold = HoldClient(self.stack.ports.hold)
         self.feed: TruthFeed | None = None
         self.pilot: SitlPilot | None = None
         self.selector: selectors.BaseSelector | None = None
         self.codes: dict = {}
-        self.state = {"due": 0, "latest": None, "frames": 0, "no_estimate": 0, "missing_times": []}
-        self.unawaited: list[int] = []  # due frames released without waiting for their truth
+        self.state = {"due": 0, "latest": None, "holds": 0, "no_estimate": 0, "missing_times": []}
+        self.zenoh_latest = -1  # the time of the last truth sample Zenoh delivered (in order)
+        self.unawaited: list[int] = []  # due frames released without being held: truth from Zenoh only
         self.last_check = 0.0
 
     # ---- start-up -------------------------------------------------------------------------------
@@ -341,9 +343,10 @@ class VehicleRun:
         self.pilot = SitlPilot(
             self.gcs, self.feed, self.frame, float(self.home[2]), self.scenario.personality
         )
+        self.hold.connect()  # before the autopilot: the server holds its first frame for us
         self.stack.start_autopilot()
         self.selector = selector
-        selector.register(self.gate.listener, selectors.EVENT_READ, (self, "accept"))
+        selector.register(self.hold.sock, selectors.EVENT_READ, (self, "hold"))
         selector.register(self.gcs.sock, selectors.EVENT_READ, (self, "gcs"))
         self.wall_deadline = time.monotonic() + stack_module.wall_limit(self.limit_s)
 
@@ -357,9 +360,17 @@ class VehicleRun:
             self.codes = self.stack.stop()
 
     def tick(self) -> None:
-        """Once per turn of the caller's loop: the wall-clock watchdogs."""
+        """Once per turn of the caller's loop: truth that came, progress, and the wall-clock watchdogs."""
         if self.done:
             return
+        self.take_truth(math.inf, 0.0)
+        latest = self.state["latest"]
+        if latest is not None:
+            if latest.get("status") == "diverged":  # the server stopped stepping: no frame will be held
+                self.stop_with(f"the physics diverged: {latest.get('status_detail', '')}")
+                return
+            if self.progress is not None:
+                self.progress(latest["time_usec"] * 1e-6)
         now_wall = time.monotonic()
         if now_wall > self.wall_deadline:
             self.stop_with(f"stopped after {stack_module.wall_limit(self.limit_s):.0f} s of wall time")
@@ -377,65 +388,64 @@ class VehicleRun:
         try:
             self._handle(what)
         except _Finished as finished:
+            self._await_released_truth()
             self.stop_with(str(finished))
-        except (RuntimeError, OSError) as exc:
+        except (RuntimeError, OSError, ValueError) as exc:
             self.stop_with(str(exc))
 
     def _handle(self, what: str) -> None:
-        gate, selector = self.gate, self.selector
-        if what == "accept":
-            gate.accept()
-            selector.register(gate.sim, selectors.EVENT_READ, (self, "sim"))
-            selector.register(gate.autopilot, selectors.EVENT_READ, (self, "autopilot"))
-        elif what == "gcs":
+        if what == "gcs":
             self.gcs.poll()
-        elif what == "autopilot":
-            if not gate.relay_autopilot():
-                raise _Finished("the autopilot closed the simulator link")
-        elif what == "sim":
-            messages = gate.read_sim()
-            if messages is None:
-                raise _Finished("the physics server closed the simulator link")
-            for message in messages:
-                if message.get_type() == "HIL_SENSOR":
-                    gate.flush_to_autopilot()  # what came before the frame, before the runner acts on it
-                    self.on_frame(int(message.time_usec))
-                gate.pass_to_autopilot(message)
-            gate.flush_to_autopilot()
+        elif what == "hold":
+            held = self.hold.read()
+            if held is None:
+                raise _Finished("the physics server closed the frame hold")
+            for t_usec, truth_json in held:
+                self.hold.release(self.on_frame(t_usec, truth_json))
 
     def _unregister(self) -> None:
         if self.selector is None:
             return
-        for sock in (self.gate.listener, self.gcs.sock, self.gate.sim, self.gate.autopilot):
+        for sock in (self.hold.sock, self.gcs.sock):
             if sock is not None:
                 try:
                     self.selector.unregister(sock)
                 except (KeyError, ValueError):
                     pass
 
-    def take_truth(self, until_usec: int, wait: float) -> None:
-        """Queue truth samples until one of time >= until_usec has arrived (or `wait` wall seconds)."""
-        state, feed = self.state, self.feed
+    def take_truth(self, until_usec: float, wait: float) -> None:
+        """Keep the truth samples Zenoh delivered until one of time >= until_usec has come (or `wait`
+        wall seconds have passed; with no wait: what is there)."""
+        feed = self.feed
         deadline = time.monotonic() + wait
-        while True:
-            latest = state["latest"]
-            if latest is not None and latest["time_usec"] >= until_usec:
-                return
+        while self.zenoh_latest < until_usec:
             remaining = deadline - time.monotonic()
             sample = feed.take(max(0.0, min(remaining, 0.2)))
             if sample is None:
                 if remaining <= 0:
                     return
                 continue
-            t = int(sample["time_usec"])
-            if t not in self.truths and sample.get("status") != "waiting":
-                self.truths[t] = sample
-                if latest is None or t >= latest["time_usec"]:
-                    state["latest"] = sample
+            self.zenoh_latest = max(self.zenoh_latest, int(sample["time_usec"]))
+            self._keep(sample)
+
+    def _keep(self, sample: dict) -> None:
+        """One truth sample, from Zenoh or with a held frame (the same sample may come both ways)."""
+        t = int(sample["time_usec"])
+        if t not in self.truths and sample.get("status") != "waiting":
+            self.truths[t] = sample
+            latest = self.state["latest"]
+            if latest is None or t >= latest["time_usec"]:
+                self.state["latest"] = sample
+
+    def _await_released_truth(self) -> None:
+        """Before the stack stops: the samples of the frames released without a hold, which Zenoh may
+        still be delivering (in order: once the last has come, all have)."""
+        if self.unawaited:
+            self.take_truth(self.unawaited[-1], TRUTH_WAIT_S)
 
     def _collect_unawaited(self) -> None:
-        """Count the frames released without their truth whose truth never came. Zenoh delivers one
-        publisher's samples in order, so all before the last one taken have been read by now."""
+        """Count the frames released without a hold whose truth never came. Zenoh delivers one
+        publisher's samples in order, so all before the last one it delivered have been read by now."""
         latest = self.state["latest"]
         final = latest["time_usec"] if latest is not None else 0
         lost = [t for t in self.unawaited if t <= final and t not in self.truths]
@@ -459,10 +469,12 @@ class VehicleRun:
         north, east, _ = self.frame.to_ned(latitude, longitude, amsl)
         return np.array([north, east, self.home[2] - relative])
 
-    def on_frame(self, t_usec: int) -> None:
+    def on_frame(self, t_usec: int, truth_json: bytes) -> int:
+        """The runner's turn at a held frame (always one that carries a truth sample): act on it, and
+        return the horizon to release the frames to."""
         state, gcs, server, timeline = self.state, self.gcs, self.server, self.timeline
-        state["frames"] += 1
-        if state["frames"] == 1:
+        state["holds"] += 1
+        if state["holds"] == 1:
             gcs.first_frame_usec = t_usec
             # The autopilot's estimate every frame (it decides when a target is reached, and its
             # stamps put the heartbeats' mode changes on the simulated clock); heartbeats at 10 Hz.
@@ -470,9 +482,10 @@ class VehicleRun:
             gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, (HEARTBEAT_ID, 100_000.0))
         gcs.heartbeat()
         gcs.poll()
-        if t_usec < state["due"]:
-            self.take_truth(t_usec, 0.0)
-            return
+        truth = json_text.decode(truth_json)
+        self._keep(truth)
+        if t_usec < state["due"]:  # not a frame the schedule samples: nothing to decide
+            return state["due"]
         state["due"] = next_due(state["due"], self.interval_us, t_usec)
         now = t_usec * 1e-6
         ending = now >= self.limit_s - 1e-9
@@ -481,28 +494,12 @@ class VehicleRun:
         if needs_truth and not np.all(np.isnan(timeline.target)):
             estimate = self._estimate(t_usec)
             needs_truth = ending or timeline.needs_observation(now, estimate)
-        if not needs_truth:
-            # Time (and the autopilot's estimate) alone decide this frame, a hold running or a climb
-            # not done: release it without waiting for its truth, which the recording takes when it
-            # comes (Zenoh's latency, ~0.8 ms here, was a third of a run's wall time).
-            self.take_truth(t_usec, 0.0)
-            self.unawaited.append(t_usec)
+        if not needs_truth:  # time and the estimate alone decide: the observation must not be read
             believed = _UNKNOWN_POSITION if estimate is None else estimate
             timeline.update(now, _UNOBSERVED, _UNKNOWN_POSITION, self.pilot, believed)
-            self._after_update(now, state["latest"])
-            return
-        self.take_truth(t_usec, TRUTH_WAIT_S)
-        latest = state["latest"]
-        if latest is None or latest["time_usec"] != t_usec:
-            self.missing += 1
-            state["missing_times"].append(t_usec)
-            log.warning(
-                "no truth sample for t = %d us (latest: %s)",
-                t_usec,
-                None if latest is None else latest["time_usec"],
-            )
-            return
-        observation, position = _observation(latest, timeline, self.gear_height)
+            self._after_update(now, truth)
+            return self._horizon(t_usec)
+        observation, position = _observation(truth, timeline, self.gear_height)
         believed = position
         if estimate is not None:
             believed = estimate
@@ -511,7 +508,25 @@ class VehicleRun:
         timeline.update(now, observation, position, self.pilot, believed)
         if not np.array_equal(before, timeline.target, equal_nan=True):
             self.targets.append((t_usec, timeline.target.copy()))
-        self._after_update(now, latest)
+        self._after_update(now, truth)
+        return self._horizon(t_usec)
+
+    def _horizon(self, t_usec: int) -> int:
+        """The next frame to hold: the next sampled one, or past every sampled frame whose step time
+        alone decides (Timeline.needs_observation without an estimate: a hold or wait running, an `at`
+        not come, a retry not due), where updating the timeline would do nothing. Those frames run
+        through without stopping; their truth comes on Zenoh. Never past the run's time limit."""
+        state, frame_us = self.state, self.server.frame_us
+        due = state["due"]
+        while True:
+            frame = max(-(-due // frame_us) * frame_us, t_usec + frame_us)  # the first frame at or after
+            now = frame * 1e-6
+            if now >= self.limit_s - 1e-9 or self.timeline.needs_observation(now):
+                break
+            self.unawaited.append(frame)
+            due = next_due(due, self.interval_us, frame)
+        state["due"] = due
+        return due
 
     def _after_update(self, now: float, latest: dict | None) -> None:
         """What follows the timeline at every frame it saw: progress, and whether the run ends."""
@@ -533,10 +548,12 @@ class VehicleRun:
         self._unregister()
         if not self.done:
             self.codes = self.stack.stop()
-        gcs, gate = self.gcs, self.gate
+        gcs = self.gcs
         gcs.poll()
+        if self.feed is not None:
+            self.take_truth(math.inf, 0.0)
         self._collect_unawaited()
-        gate.close()
+        self.hold.close()
         gcs.close()
         if self.feed is not None:
             self.feed.close()
@@ -552,7 +569,9 @@ class VehicleRun:
             "sitl": {
                 "ports": vars(stack.ports),
                 "exit_codes": self.codes,
-                "frames": gate.frames,
+                # sent to the autopilot: the run ends on a held frame, which is never released
+                "frames": (final - gcs.first_frame_usec) // server.frame_us if self.state["holds"] else 0,
+                "held_frames": self.state["holds"],
                 "missing_truth_frames": self.missing,
                 "missing_estimates": self.state["no_estimate"],
                 "missing_truth_times_us": self.state["missing_times"][:20],

@@ -1,9 +1,10 @@
 """The sitl stack of one scenario run: the physics server and the autopilot as child processes.
 
 Everything `tethersim up` starts, configured from the scenario and on free loopback ports, so
-runs (and the test suite) never collide on 4560/14550/7447. The autopilot does not connect to the
-server directly but to the runner's lockstep gate (scenarios/hil_gate.py), which passes every byte
-on. Configuration files and logs go to OUT/sitl/. `stop()` ends both, politely then firmly.
+runs (and the test suite) never collide on 4560/14550/7447. The autopilot connects to the server as
+it would to `tethersim up`'s; the runner holds the server's frames where its timeline acts
+(sitl/frame_hold.py). Configuration files and logs go to OUT/sitl/. `stop()` ends both, politely then
+firmly.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 @dataclass
 class Ports:
     sim: int = field(default_factory=free_port)  # TCP, the physics server listens
-    gate: int = field(default_factory=free_port)  # TCP, the runner's gate listens, the autopilot connects
+    hold: int = field(default_factory=free_port)  # TCP, the server's frame hold: the runner connects
     zenoh: int = field(default_factory=free_port)  # TCP, the physics server's Zenoh listener
     gcs: int = field(default_factory=lambda: free_port(socket.SOCK_DGRAM))  # UDP, the runner's GCS socket
     autopilot_gcs: int = field(default_factory=lambda: free_port(socket.SOCK_DGRAM))  # UDP, autopilot side
@@ -70,6 +71,7 @@ def server_config(
         lockstep="on",
         speed=0.0 if speed is None else float(speed),
         lockstep_timeout_s=30.0,
+        hold_port=ports.hold,
     )
     zenoh = dataclasses.replace(
         config.zenoh,
@@ -190,7 +192,7 @@ class Stack:
                 *TETHERSIM,
                 "autopilot",
                 "--sim",
-                f"127.0.0.1:{p.gate}",
+                f"127.0.0.1:{p.sim}",
                 "--gcs-port",
                 str(p.autopilot_gcs),
                 "--gcs-remote",

@@ -413,6 +413,10 @@ class LinkConfig:
         "(counted as unanswered_frames; Gazebo's poll timeout is 1 s)",
         default=1.0,
     )
+    hold_port: int = _doc(
+        "TCP port on which a scenario runner holds frames (sitl/frame_hold.py; the runner sets it); 0: none",
+        default=0,
+    )
     system_id: int = _doc("MAVLink system id of the simulator", default=1)
     component_id: int = _doc("MAVLink component id of the simulator", default=51)
 
@@ -823,6 +827,7 @@ def validate(config: SimConfig, source: str = "config") -> None:
 
     link = config.link
     need(0 <= link.port <= 65535, "link.port", f"expected 0..65535, got {link.port!r}")
+    need(0 <= link.hold_port <= 65535, "link.hold_port", f"expected 0..65535, got {link.hold_port!r}")
     need(
         link.lockstep in LOCKSTEP_MODES,
         "link.lockstep",

@@ -36,6 +36,7 @@ from mavlink_wire.spin_wait import SpinWait
 from sitl import config as config_module
 from sitl import faults, ground_winch, json_text, magnetic, sensors, truth, utc, world
 from sitl.config import SimConfig
+from sitl.frame_hold import HoldPort
 from sitl.geodesy import Geodetic, LocalFrame
 from sitl.hil_link import HilLink, PollResult
 from sitl.hil_protocol import (
@@ -179,6 +180,8 @@ class SimulationServer:
         self._running_json = "{}"
 
         self.link: HilLink | None = None
+        self.hold: HoldPort | None = None  # a scenario runner's frame hold (sitl/frame_hold.py)
+        self._held_truth: tuple[int, bytes] | None = None  # the truth sent with a held frame
         self.zenoh_session = None
         self.truth_channel = None
         self.command_channel = None
@@ -273,6 +276,9 @@ class SimulationServer:
 
     def _open_link(self) -> None:
         link_cfg = self.config.link
+        if link_cfg.hold_port:
+            self.hold = HoldPort(link_cfg.host, link_cfg.hold_port)
+            log.info("frames held for a scenario runner on tcp %s:%d", link_cfg.host, link_cfg.hold_port)
         self.link = HilLink(link_cfg.host, link_cfg.port, self.motor_count, link_cfg.system_id)
         log.info(
             "listening for the autopilot on tcp %s:%d (PX4 simulator protocol, MAVLink 2)", *self.link.address
@@ -321,6 +327,8 @@ class SimulationServer:
             self.zenoh_session = None
         if self.link is not None:
             self.link.close()
+        if self.hold is not None:
+            self.hold.close()
         if self.ground_link is not None:
             self.ground_link.close()
 
@@ -683,6 +691,8 @@ class SimulationServer:
 
     def _send_frame(self, data: bytes) -> None:
         t_us = self.time_us
+        if self.hold is not None and t_us >= self.hold.until_us:
+            self.hold.hold(t_us, self._truth_of_held_frame(), self._serve_while_held, self._stop.is_set)
         self.link.send(data)
         now = time.perf_counter()
         self.pacer.record(now, count_lateness=self.phase != LOCKSTEP)
@@ -700,16 +710,19 @@ class SimulationServer:
             self._rtf_mark = (now, t_us)
         if t_us >= self.next_truth_us:
             self.next_truth_us = _next_due(self.next_truth_us, self.truth_interval_us, t_us)
-            snap = self._snapshot()
-            tether = _copy_tether(self.tether_status)
-            self.ring.append(_RingEntry(self._model_builder(snap.state), snap, tether))
-            # Thin out only when running faster than real time on purpose; a real-time loop that
-            # catches up after a hiccup publishes every sample.
-            fast = self.pacer.speed <= 0.0 or self.pacer.speed > 1.0  # unpaced (--speed 0), or sped up
-            if not fast or now - self._last_truth_wall >= self._truth_min_wall_s:
-                self._last_truth_wall = now
-                self._publish_truth(snap)
-
+            held = self._held_truth
+            if held is not None and held[0] == t_us:  # taken before the frame was held: as the runner saw it
+                self._publish(held[1])
+            else:
+                snap = self._snapshot()
+                tether = _copy_tether(self.tether_status)
+                self.ring.append(_RingEntry(self._model_builder(snap.state), snap, tether))
+                # Thin out only when running faster than real time on purpose; a real-time loop that
+                # catches up after a hiccup publishes every sample.
+                fast = self.pacer.speed <= 0.0 or self.pacer.speed > 1.0  # unpaced (--speed 0), or sped up
+                if not fast or now - self._last_truth_wall >= self._truth_min_wall_s:
+                    self._last_truth_wall = now
+                    self._publish_truth(snap)
         if self.ground_link is not None:
             self.ground_link.serve(t_us)
 
@@ -809,8 +822,10 @@ class SimulationServer:
         return g.latitude_deg, g.longitude_deg, g.altitude_m
 
     def _publish_truth(self, snap: truth.Snapshot) -> None:
-        if self.truth_channel is None:
-            return
+        if self.truth_channel is not None:
+            self._publish(self._truth_json(snap))
+
+    def _truth_json(self, snap: truth.Snapshot) -> bytes:
         payload = truth.state_payload(
             self.config.vehicle_name,
             self._truth_model(snap.state),
@@ -819,10 +834,35 @@ class SimulationServer:
             self._run_status(),
             self._geodetic(snap.state),
         )
+        return json_text.encode(payload)  # strict JSON: a NaN would go out as null
+
+    def _publish(self, truth_json: bytes) -> None:
+        if self.truth_channel is None:
+            return
         try:
-            self.truth_channel.publish(json_text.encode(payload))  # strict JSON: a NaN would go out as null
+            self.truth_channel.publish(truth_json)
         except Exception as exc:  # pragma: no cover - a Zenoh hiccup must not stop the physics
             log.warning("truth publish failed: %s", exc)
+
+    # ================================================================== the frame hold
+    def _truth_of_held_frame(self) -> bytes:
+        """The truth of the frame about to be held, for the runner. When the frame is due a sample, this
+        is that sample (its ring entry taken now); `_after_frame` then publishes the same bytes."""
+        t_us = self.time_us
+        snap = self._snapshot()
+        if t_us >= self.next_truth_us:
+            tether = _copy_tether(self.tether_status)
+            self.ring.append(_RingEntry(self._model_builder(snap.state), snap, tether))
+        payload = self._truth_json(snap)
+        self._held_truth = (t_us, payload)
+        return payload
+
+    def _serve_while_held(self) -> None:
+        """What the lockstep wait serves while a runner acts on a held frame: the autopilot link, and the
+        faults it queued (applied after the frame's physics, before the next frame's: as before the hold)."""
+        self._handle(self.link.poll(0.0))
+        if not self.commands_in.empty():
+            self._apply_commands()
 
     # ================================================================== divergence
     def _diverge(self, exc: SimulationDiverged) -> None:
@@ -1001,6 +1041,9 @@ class SimulationServer:
             "answer_waits": {"polled": self.answer_wait.spun, "slept": self.answer_wait.slept},
             "link_issues": self.link.issues if self.link else {},
             "connections": self.link.connections if self.link else 0,
+            # a scenario runner's frame hold: frames held for it, and the wall time they waited for it
+            "frame_hold": None if self.hold is None else {"holds": self.hold.holds,
+                                                          "held_s": round(self.hold.held_s, 3)},
             "diverged": self.diverged_message or None,
         }
 

@@ -5,7 +5,9 @@ Checked against the timeline itself given the observation at every frame: two ti
 made-up flight side by side, one always observing, the other handed an observation that raises when
 read (and a NaN position) wherever needs_observation, given the autopilot's estimate, says False.
 Their commands, targets, events and step records must be the same frame for frame, and the second
-must really have skipped frames.
+must really have skipped frames. A third timeline is not updated at all where needs_observation
+without an estimate says False, as a sitl run's server runs through those frames without holding
+them (scenarios/sitl_run.py `_horizon`): the same again.
 """
 
 from __future__ import annotations
@@ -99,7 +101,7 @@ STEPS = (
 )
 
 
-def fly(skip: bool) -> tuple[Pilot, Timeline, list, int]:
+def fly(skip: bool, run_through: bool = False) -> tuple[Pilot, Timeline, list, int]:
     clock = [0.0]
     pilot = Pilot(clock)
     timeline = Timeline(STEPS, home=np.zeros(3))
@@ -107,7 +109,9 @@ def fly(skip: bool) -> tuple[Pilot, Timeline, list, int]:
     for k in range(int(60.0 / FRAME_S)):
         now = clock[0] = k * FRAME_S
         estimate = flight(now - FRAME_S)[1] + 0.05  # the autopilot's belief: a frame old, a bit off
-        if skip and not timeline.needs_observation(now, estimate):
+        if run_through and not timeline.needs_observation(now):
+            skipped += 1  # not even updated: the frame was never held
+        elif skip and not timeline.needs_observation(now, estimate):
             skipped += 1
             timeline.update(now, Unobserved(), np.full(3, math.nan), pilot, estimate)
         else:
@@ -131,6 +135,18 @@ def test_frames_said_to_need_no_observation_are_decided_the_same_without_it():
     # The climb, the holds, the wait, the arm's retry and the `at` steps' waits: most of the flight.
     assert skipped > 0.5 * len(o_targets), (skipped, len(o_targets))
     assert observing.arms == 2  # the refusal was retried
+
+
+def test_frames_time_alone_decides_need_no_update_at_all():
+    observing, o_timeline, o_targets, _ = fly(skip=False)
+    running, r_timeline, r_targets, ran_through = fly(skip=False, run_through=True)
+    assert running.log == observing.log
+    assert np.array_equal(np.array(r_targets), np.array(o_targets), equal_nan=True)
+    assert r_timeline.events == o_timeline.events
+    assert [(r.started, r.finished, r.outcome) for r in r_timeline.records] == [
+        (r.started, r.finished, r.outcome) for r in o_timeline.records]
+    # The holds, the wait, the arm's retry and the `at` steps' waits (the climb needs the estimate).
+    assert ran_through > 0.4 * len(o_targets), (ran_through, len(o_targets))
 
 
 def test_a_step_that_acts_or_watches_needs_the_observation():
