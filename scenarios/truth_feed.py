@@ -3,7 +3,7 @@
 Truth (`tethersim/<vehicle>/truth/state`, JSON, sitl/truth.py) arrives on Zenoh's threads and is
 queued here; the runner takes it in order. Fault and wind commands go out as queries on
 `tethersim/<vehicle>/command/fault`: the server answers once the command is queued, and it applies
-queued commands before its next physics step, so a command sent while the gate holds a frame acts
+queued commands before its next physics step, so a command sent while the server holds a frame acts
 at that frame.
 """
 

@@ -33,7 +33,7 @@ def two_hovers(tmp_path_factory) -> tuple[Path, Path, subprocess.CompletedProces
     plots), once through the Python API."""
     first = tmp_path_factory.mktemp("hover_cli")
     # Its output goes to files, not pipes: a full pipe nobody reads during the other run would stall
-    # the command-line runner, and with it the lockstep it gates.
+    # the command-line runner, and with it the lockstep whose frames it holds.
     out, err = first.parent / "hover_cli.stdout", first.parent / "hover_cli.stderr"
     with out.open("w") as stdout, err.open("w") as stderr:
         cli = subprocess.Popen(
