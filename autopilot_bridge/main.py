@@ -39,7 +39,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 log = logging.getLogger("autopilot")
-RECONNECT_S = 0.5
+RECONNECT_S = 0.1  # a refused connection on loopback costs little: a started stack connects soon
 
 
 def _address(text: str) -> tuple[str, int]:

@@ -11,22 +11,26 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from scenarios.criteria import Verdict
 from scenarios.recording import Recording
 from scenarios.spec import Scenario
 from scenarios.timeline import StepRecord
 
 
-def _cell(value: float) -> str:
-    return "" if math.isnan(value) else repr(float(value))
-
-
 def write_timeseries(rec: Recording, path: Path) -> Path:
-    array = rec.array
+    """Every value as `repr` writes it (it reads back to the same double), NaN as an empty cell.
+
+    The rows go through `tolist()` (Python floats made in C, not a numpy scalar per cell): the same
+    text as formatting each numpy value, in a fraction of the time (a sitl hover: 1.4 million cells)."""
+    rows = np.asarray(rec.array, dtype=float).tolist()
     with open(path, "w", encoding="utf-8", newline="\n") as handle:
         handle.write(",".join([*rec.names, "mode"]) + "\n")
-        for row, mode in zip(array, rec.modes, strict=True):
-            handle.write(",".join(_cell(v) for v in row) + f",{mode}\n")
+        for row, mode in zip(rows, rec.modes, strict=True):
+            cells = [repr(v) if v == v else "" for v in row]  # v != v only for NaN
+            cells.append(f"{mode}")
+            handle.write(",".join(cells) + "\n")
     return path
 
 

@@ -331,11 +331,16 @@ class VehicleRun:
         self.last_check = 0.0
 
     # ---- start-up -------------------------------------------------------------------------------
-    def start_server(self) -> None:
+    def start_processes(self) -> None:
+        """The server and the autopilot at once: the autopilot's start (imports, its compiled kernels)
+        overlaps the server's, and it connects once the server listens. No frame is stepped before
+        `start()` has connected the runner's hold: the server holds the first one until then."""
         self.stack.start_server()
+        self.stack.start_autopilot()
 
     def start(self, selector: selectors.BaseSelector) -> None:
-        """After start_server(): wait for it, then start the autopilot and register our sockets."""
+        """After start_processes(): wait for the server, meet it on Zenoh, connect the frame hold and
+        register our sockets."""
         self.stack.wait_for_server()
         self.feed = TruthFeed(self.stack.ports.zenoh_endpoint, self.server.vehicle_name)
         if not self.feed.wait_for_server(30.0):
@@ -343,8 +348,7 @@ class VehicleRun:
         self.pilot = SitlPilot(
             self.gcs, self.feed, self.frame, float(self.home[2]), self.scenario.personality
         )
-        self.hold.connect()  # before the autopilot: the server holds its first frame for us
-        self.stack.start_autopilot()
+        self.hold.connect()  # the first frame has been waiting for it
         self.selector = selector
         selector.register(self.hold.sock, selectors.EVENT_READ, (self, "hold"))
         selector.register(self.gcs.sock, selectors.EVENT_READ, (self, "gcs"))
@@ -622,7 +626,7 @@ def run_fleet(
             connect = (runs[0].stack.ports.zenoh_endpoint,) if runs else ()
             runs.append(VehicleRun(scenario, out_dir, speed, progress if i == 0 else None, connect))
         for run in runs:
-            run.start_server()  # all at once: they compile and settle in parallel
+            run.start_processes()  # all at once: they compile and settle in parallel
         for run in runs:
             try:
                 run.start(selector)

@@ -111,7 +111,8 @@ def params_toml(params: ParamTable) -> str:
 
 
 class Stack:
-    """`start_server()`, `start_autopilot()`; `check_alive()` raises if a child died; `stop()` ends them."""
+    """`start_server()`, `start_autopilot()` (in either order: the autopilot retries until the server
+    listens); `check_alive()` raises if a child died; `stop()` ends them."""
 
     def __init__(
         self,
