@@ -87,7 +87,8 @@ class RunStatus:
 
 
 def _vec(a: np.ndarray) -> list[float]:
-    return [float(x) for x in a]
+    """A vector as Python floats, converted in C (a truth sample has a dozen: a third of its build)."""
+    return np.asarray(a, dtype=float).tolist()
 
 
 BASE_KINDS = {"Truck": "truck", "Ship": "ship", "UniformBase": "uniform"}
