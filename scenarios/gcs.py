@@ -35,6 +35,7 @@ _STREAMED = (
     mavlink.MAVLink_attitude_quaternion_message,
     mavlink.MAVLink_heartbeat_message,
 )
+RECEIVE_BUFFER_BYTES = 4 << 20
 GCS_SYSTEM, GCS_COMPONENT = 255, 190
 MODE_NAMES = {
     (1, 0): "MANUAL",
@@ -81,6 +82,13 @@ class GroundStation:
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # Room for a second or so of the autopilot's telemetry at a fast lockstep: the runner drains
+        # the socket every few milliseconds rather than waking for every datagram (the kernel clamps
+        # the request to net.core.rmem_max).
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+        except OSError:
+            pass
         self.sock.bind(("127.0.0.1", self.local_port))
         self.sock.setblocking(False)
         self.remote = ("127.0.0.1", self.autopilot_port)

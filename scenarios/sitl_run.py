@@ -40,6 +40,7 @@ MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE = 400, 22
 MAV_CMD_DO_REPOSITION, MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE = 192, 511, 512
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 HOME_POSITION_ID, HEARTBEAT_ID, GLOBAL_POSITION_INT_ID = 242, 0, 33
+DRAIN_S = 0.01  # the longest the runner's loop sleeps: how often it reads telemetry while frames run through
 ESTIMATE_WAIT_S = 5.0  # wall seconds to wait for the autopilot's position estimate of the last frame
 FORCE_MAGIC = 21196
 
@@ -350,8 +351,10 @@ class VehicleRun:
         )
         self.hold.connect()  # the first frame has been waiting for it
         self.selector = selector
+        # Only the hold wakes the runner: the ground station's socket (the autopilot's telemetry, a
+        # datagram or two a frame) is drained every turn of the loop, at least every DRAIN_S, instead
+        # of waking the runner for each datagram, which took cores from the lockstep.
         selector.register(self.hold.sock, selectors.EVENT_READ, (self, "hold"))
-        selector.register(self.gcs.sock, selectors.EVENT_READ, (self, "gcs"))
         self.wall_deadline = time.monotonic() + stack_module.wall_limit(self.limit_s)
 
     # ---- the loop -------------------------------------------------------------------------------
@@ -367,6 +370,7 @@ class VehicleRun:
         """Once per turn of the caller's loop: truth that came, progress, and the wall-clock watchdogs."""
         if self.done:
             return
+        self.gcs.poll()
         self.take_truth(math.inf, 0.0)
         latest = self.state["latest"]
         if latest is not None:
@@ -398,9 +402,7 @@ class VehicleRun:
             self.stop_with(str(exc))
 
     def _handle(self, what: str) -> None:
-        if what == "gcs":
-            self.gcs.poll()
-        elif what == "hold":
+        if what == "hold":
             held = self.hold.read()
             if held is None:
                 raise _Finished("the physics server closed the frame hold")
@@ -410,7 +412,7 @@ class VehicleRun:
     def _unregister(self) -> None:
         if self.selector is None:
             return
-        for sock in (self.hold.sock, self.gcs.sock):
+        for sock in (self.hold.sock,):
             if sock is not None:
                 try:
                     self.selector.unregister(sock)
@@ -635,7 +637,7 @@ def run_fleet(
         while not all(run.done for run in runs):
             for run in runs:
                 run.tick()
-            for key, _ in selector.select(timeout=0.1):
+            for key, _ in selector.select(timeout=DRAIN_S):
                 run, what = key.data
                 if not run.done:
                     run.handle(what)
