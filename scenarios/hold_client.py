@@ -5,7 +5,7 @@ from __future__ import annotations
 import socket
 import time
 
-from sitl.frame_hold import HELD, HoldReader, release_message
+from sitl.frame_hold import HoldReader, release_message
 
 
 class HoldClient:
@@ -29,13 +29,32 @@ class HoldClient:
         sock.settimeout(None)
         self.sock = sock
 
-    def read(self) -> list[tuple[int, bytes]] | None:
-        """The frames held since the last read, (time in us, truth JSON); None once the server closed."""
+    def read(self) -> list[tuple[bytes, int, bytes]] | None:
+        """What one read brought, in order: (HELD or TRUTH, time in us, truth JSON); None once the
+        server closed the connection."""
         assert self.sock is not None
-        data = self.sock.recv(65536)
+        data = self.sock.recv(1 << 20)
         if not data:
             return None
-        return [(t_us, payload) for kind, t_us, payload in self._reader.feed(data) if kind == HELD]
+        return self._reader.feed(data)
+
+    def read_pending(self) -> list[tuple[bytes, int, bytes]]:
+        """Everything already received and not read, without waiting (the end of a run)."""
+        if self.sock is None:
+            return []
+        out: list[tuple[bytes, int, bytes]] = []
+        self.sock.setblocking(False)
+        try:
+            while True:
+                data = self.sock.recv(1 << 20)
+                if not data:
+                    break
+                out += self._reader.feed(data)
+        except (BlockingIOError, InterruptedError, ConnectionError):
+            pass
+        finally:
+            self.sock.setblocking(True)
+        return out
 
     def release(self, until_us: int) -> None:
         """Let the server send every frame before `until_us`; it holds the first one at or after it."""

@@ -28,14 +28,14 @@ from scenarios import stack as stack_module
 from scenarios.gcs import RESULT_NAMES, GroundStation
 from scenarios.hold_client import HoldClient
 from scenarios.recording import Recording, Sample, on_ground
+from scenarios.server_channel import ServerChannel
 from scenarios.spec import PARAM_SPECS, Scenario
 from scenarios.timeline import Timeline
-from scenarios.truth_feed import TruthFeed
 from sitl import faults, ground_winch, json_text
+from sitl.frame_hold import HELD, TRUTH
 from sitl.geodesy import Geodetic, LocalFrame
 
 log = logging.getLogger("scenarios.sitl")
-TRUTH_WAIT_S = 10.0  # wall seconds to wait at the end for truth samples Zenoh has not delivered yet
 MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE = 400, 22, 176
 MAV_CMD_DO_REPOSITION, MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE = 192, 511, 512
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
@@ -69,12 +69,12 @@ class SitlPilot:
     def __init__(
         self,
         gcs: GroundStation,
-        feed: TruthFeed,
+        server: ServerChannel,
         frame: LocalFrame,
         home_down: float,
         personality: str = "px4",
     ) -> None:
-        self.gcs, self.feed, self.frame, self.home_down = gcs, feed, frame, home_down
+        self.gcs, self.server, self.frame, self.home_down = gcs, server, frame, home_down
         self.ardupilot = personality == "ardupilot"
 
     def _result(self, what: str, result: int | None) -> str | None:
@@ -163,7 +163,7 @@ class SitlPilot:
         return self._result("land", self.gcs.command(MAV_CMD_DO_SET_MODE, mode))
 
     def inject(self, command: faults.Command) -> str | None:
-        return self.feed.inject(faults.to_json(command))
+        return self.server.inject(faults.to_json(command))
 
     def set_param(self, name: str, value: float) -> str | None:
         spec = PARAM_SPECS[name]
@@ -322,13 +322,13 @@ class VehicleRun:
                                  system_id=params.get_int("MAV_SYS_ID"))
         self.gcs.c_cast = scenario.personality == "ardupilot"
         self.hold = HoldClient(self.stack.ports.hold)
-        self.feed: TruthFeed | None = None
+        self.channel: ServerChannel | None = None
         self.pilot: SitlPilot | None = None
         self.selector: selectors.BaseSelector | None = None
         self.codes: dict = {}
         self.state = {"due": 0, "latest": None, "holds": 0, "no_estimate": 0, "missing_times": []}
-        self.zenoh_latest = -1  # the time of the last truth sample Zenoh delivered (in order)
-        self.unawaited: list[int] = []  # due frames released without being held: truth from Zenoh only
+        self.unawaited: list[int] = []  # due frames released without being held: their truth came alone
+        self.diverged = ""  # why the server stopped stepping, when it says so
         self.last_check = 0.0
 
     # ---- start-up -------------------------------------------------------------------------------
@@ -343,11 +343,11 @@ class VehicleRun:
         """After start_processes(): wait for the server, meet it on Zenoh, connect the frame hold and
         register our sockets."""
         self.stack.wait_for_server()
-        self.feed = TruthFeed(self.stack.ports.zenoh_endpoint, self.server.vehicle_name)
-        if not self.feed.wait_for_server(30.0):
+        self.channel = ServerChannel(self.stack.ports.zenoh_endpoint, self.server.vehicle_name)
+        if not self.channel.wait_for_server(30.0):
             raise RuntimeError("no answer from the physics server on Zenoh")
         self.pilot = SitlPilot(
-            self.gcs, self.feed, self.frame, float(self.home[2]), self.scenario.personality
+            self.gcs, self.channel, self.frame, float(self.home[2]), self.scenario.personality
         )
         self.hold.connect()  # the first frame has been waiting for it
         self.selector = selector
@@ -371,14 +371,12 @@ class VehicleRun:
         if self.done:
             return
         self.gcs.poll()
-        self.take_truth(math.inf, 0.0)
+        if self.diverged:  # the server stopped stepping: no frame will be held
+            self.stop_with(f"the physics diverged: {self.diverged}")
+            return
         latest = self.state["latest"]
-        if latest is not None:
-            if latest.get("status") == "diverged":  # the server stopped stepping: no frame will be held
-                self.stop_with(f"the physics diverged: {latest.get('status_detail', '')}")
-                return
-            if self.progress is not None:
-                self.progress(latest["time_usec"] * 1e-6)
+        if latest is not None and self.progress is not None:
+            self.progress(latest["time_usec"] * 1e-6)
         now_wall = time.monotonic()
         if now_wall > self.wall_deadline:
             self.stop_with(f"stopped after {stack_module.wall_limit(self.limit_s):.0f} s of wall time")
@@ -396,18 +394,20 @@ class VehicleRun:
         try:
             self._handle(what)
         except _Finished as finished:
-            self._await_released_truth()
             self.stop_with(str(finished))
         except (RuntimeError, OSError, ValueError) as exc:
             self.stop_with(str(exc))
 
     def _handle(self, what: str) -> None:
         if what == "hold":
-            held = self.hold.read()
-            if held is None:
+            messages = self.hold.read()
+            if messages is None:
                 raise _Finished("the physics server closed the frame hold")
-            for t_usec, truth_json in held:
-                self.hold.release(self.on_frame(t_usec, truth_json))
+            for kind, t_usec, truth_json in messages:
+                if kind == HELD:
+                    self.hold.release(self.on_frame(t_usec, truth_json))
+                else:
+                    self._keep(json_text.decode(truth_json))
 
     def _unregister(self) -> None:
         if self.selector is None:
@@ -419,23 +419,10 @@ class VehicleRun:
                 except (KeyError, ValueError):
                     pass
 
-    def take_truth(self, until_usec: float, wait: float) -> None:
-        """Keep the truth samples Zenoh delivered until one of time >= until_usec has come (or `wait`
-        wall seconds have passed; with no wait: what is there)."""
-        feed = self.feed
-        deadline = time.monotonic() + wait
-        while self.zenoh_latest < until_usec:
-            remaining = deadline - time.monotonic()
-            sample = feed.take(max(0.0, min(remaining, 0.2)))
-            if sample is None:
-                if remaining <= 0:
-                    return
-                continue
-            self.zenoh_latest = max(self.zenoh_latest, int(sample["time_usec"]))
-            self._keep(sample)
-
     def _keep(self, sample: dict) -> None:
-        """One truth sample, from Zenoh or with a held frame (the same sample may come both ways)."""
+        """One truth sample from the hold link (a held frame's, or one of the frames that ran through)."""
+        if sample.get("status") == "diverged":
+            self.diverged = str(sample.get("status_detail", "")) or "the server stopped stepping"
         t = int(sample["time_usec"])
         if t not in self.truths and sample.get("status") != "waiting":
             self.truths[t] = sample
@@ -443,15 +430,16 @@ class VehicleRun:
             if latest is None or t >= latest["time_usec"]:
                 self.state["latest"] = sample
 
-    def _await_released_truth(self) -> None:
-        """Before the stack stops: the samples of the frames released without a hold, which Zenoh may
-        still be delivering (in order: once the last has come, all have)."""
-        if self.unawaited:
-            self.take_truth(self.unawaited[-1], TRUTH_WAIT_S)
+    def _read_what_came(self) -> None:
+        """At the end: the truth samples the server sent before it stopped (a run cut short, or one
+        that diverged), not read yet. A held frame nobody acted on adds nothing."""
+        for kind, _, truth_json in self.hold.read_pending():
+            if kind == TRUTH:
+                self._keep(json_text.decode(truth_json))
 
     def _collect_unawaited(self) -> None:
-        """Count the frames released without a hold whose truth never came. Zenoh delivers one
-        publisher's samples in order, so all before the last one it delivered have been read by now."""
+        """Count the frames released without a hold whose truth never came. The hold link delivers
+        them in order before the next held frame, so only a run cut short can miss any."""
         latest = self.state["latest"]
         final = latest["time_usec"] if latest is not None else 0
         lost = [t for t in self.unawaited if t <= final and t not in self.truths]
@@ -556,13 +544,12 @@ class VehicleRun:
             self.codes = self.stack.stop()
         gcs = self.gcs
         gcs.poll()
-        if self.feed is not None:
-            self.take_truth(math.inf, 0.0)
+        self._read_what_came()
         self._collect_unawaited()
         self.hold.close()
         gcs.close()
-        if self.feed is not None:
-            self.feed.close()
+        if self.channel is not None:
+            self.channel.close()
         recording = Recording(links=ground_winch.most_links(self.config), motors=4)  # a winch grows links
         final = self.state["latest"]["time_usec"] if self.state["latest"] is not None else 0
         target_index, targets = 0, self.targets

@@ -61,8 +61,9 @@ def server_config(
 ) -> sim_config.SimConfig:
     """The scenario's physics configuration with the runner's link, Zenoh and logging settings.
 
-    Lockstep is forced on; truth is published for every scheduled sample (no wall-clock thinning),
-    because the time series and the timeline's decisions are built from it.
+    Lockstep is forced on, and the server holds frames for the runner (`hold_port`), which gets every
+    truth sample over that connection: the time series and the timeline's decisions are built from
+    them. Zenoh carries truth at the configuration's rate for anyone else watching.
     """
     link = dataclasses.replace(
         config.link,
@@ -83,7 +84,7 @@ def server_config(
         config_file="",
     )
     truth_hz = sample_hz if sample_hz > 0 else max(config.rates.truth_hz, 100.0)
-    rates = dataclasses.replace(config.rates, truth_max_wall_hz=0.0, truth_hz=truth_hz)
+    rates = dataclasses.replace(config.rates, truth_hz=truth_hz)
     logs = dataclasses.replace(config.log, run_dir=str(run_dir), divergence_log="")
     # A fixed UTC epoch unless the scenario gives one: the magnetic field and the autopilot's
     # declination follow the date, and a run must not depend on when it was started.

@@ -6,13 +6,17 @@ PX4 simulator link to hold each frame (a third process on the lockstep's serial 
 wake-ups a frame); with the hold the autopilot talks to the server directly, and the server stops
 only where the runner asked: before sending the first frame of time >= the release horizon, it
 sends the runner that frame's time and truth and waits for a new horizon. A timeline that time
-alone decides (a 30 s hold) releases its whole length at once.
+alone decides (a 30 s hold) releases its whole length at once. Every truth sample of the run
+reaches the runner on the same connection, in order, batched (Zenoh carries them to everyone else
+at its configured rate): the runner's recording needs all of them, and one sample a frame on Zenoh
+to a subscriber cost the lockstep more than the physics did.
 
 The wire (TCP on loopback, one runner, little-endian):
 
     runner -> server   b"R" + int64 until_us                      frames before until_us may go
-    server -> runner   b"H" + int64 t_us + uint32 n + n bytes     held before the frame of t_us;
-                                                                   the bytes: its truth (JSON, as on Zenoh)
+    server -> runner   b"T" + int64 t_us + uint32 n + n bytes     a truth sample (JSON, as on Zenoh)
+                       b"H" + int64 t_us + uint32 n + n bytes     held before the frame of t_us, with
+                                                                   its truth; every "T" before it first
 
 Until the first release the horizon is 0: the first frame is held. The runner acts on a held frame
 (commands, waiting for their acknowledgements; faults, waiting until the server queued them) and then
@@ -31,9 +35,10 @@ from collections.abc import Callable
 log = logging.getLogger("sitl.frame_hold")
 
 _RELEASE = struct.Struct("<cq")
-_HELD = struct.Struct("<cqI")
-RELEASE, HELD = b"R", b"H"
+_HELD = struct.Struct("<cqI")  # the truth sample's header too
+RELEASE, HELD, TRUTH = b"R", b"H", b"T"
 NEVER_US = 2**62  # a horizon no run reaches: stop holding (the runner went away)
+BATCH = 64  # truth samples sent together while frames run through (half a second of simulated time)
 
 
 def release_message(until_us: int) -> bytes:
@@ -42,6 +47,10 @@ def release_message(until_us: int) -> bytes:
 
 def held_message(t_us: int, truth_json: bytes) -> bytes:
     return _HELD.pack(HELD, t_us, len(truth_json)) + truth_json
+
+
+def truth_message(t_us: int, truth_json: bytes) -> bytes:
+    return _HELD.pack(TRUTH, t_us, len(truth_json)) + truth_json
 
 
 class HoldReader:
@@ -62,13 +71,13 @@ class HoldReader:
                 _, until = _RELEASE.unpack_from(buffer)
                 out.append((RELEASE, until, b""))
                 buffer = buffer[_RELEASE.size :]
-            elif kind == HELD:
+            elif kind in (HELD, TRUTH):
                 if len(buffer) < _HELD.size:
                     break
                 _, t_us, size = _HELD.unpack_from(buffer)
                 if len(buffer) < _HELD.size + size:
                     break
-                out.append((HELD, t_us, buffer[_HELD.size : _HELD.size + size]))
+                out.append((kind, t_us, buffer[_HELD.size : _HELD.size + size]))
                 buffer = buffer[_HELD.size + size :]
             else:
                 raise ValueError(f"frame hold: unknown message kind {kind!r}")
@@ -89,6 +98,25 @@ class HoldPort:
         self.holds = 0
         self.held_s = 0.0  # wall time spent held (the runner's share of the run)
         self._reader = HoldReader()
+        self._pending: list[bytes] = []  # truth samples not sent yet
+
+    def send_truth(self, t_us: int, truth_json: bytes) -> None:
+        """A truth sample for the runner: sent with the next few, or with the next held frame."""
+        self._pending.append(truth_message(t_us, truth_json))
+        if len(self._pending) >= BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the samples not sent yet (at the end of a run, or before it stops stepping)."""
+        if self.runner is None or not self._pending:
+            return
+        data = b"".join(self._pending)
+        self._pending.clear()
+        try:
+            self.runner.sendall(data)
+        except OSError as exc:
+            log.warning("frame hold: %s; frames are no longer held", exc)
+            self.until_us = NEVER_US
 
     def hold(
         self, t_us: int, truth_json: bytes, serve: Callable[[], None], stopped: Callable[[], bool]
@@ -108,7 +136,10 @@ class HoldPort:
                 serve()
         self.holds += 1
         try:
-            self.runner.sendall(held_message(t_us, truth_json))
+            self._pending.append(held_message(t_us, truth_json))
+            data = b"".join(self._pending)
+            self._pending.clear()
+            self.runner.sendall(data)
             while self.until_us <= t_us and not stopped():
                 ready, _, _ = select.select([self.runner], [], [], 0.005)
                 if not ready:
@@ -127,6 +158,7 @@ class HoldPort:
             self.held_s += time.perf_counter() - started
 
     def close(self) -> None:
+        self.flush()
         for sock in (self.runner, self.listener):
             if sock is not None:
                 try:

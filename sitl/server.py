@@ -710,18 +710,26 @@ class SimulationServer:
             self._rtf_mark = (now, t_us)
         if t_us >= self.next_truth_us:
             self.next_truth_us = _next_due(self.next_truth_us, self.truth_interval_us, t_us)
+            # Thin out only when running faster than real time on purpose; a real-time loop that
+            # catches up after a hiccup publishes every sample. A runner holding frames gets them all.
+            fast = self.pacer.speed <= 0.0 or self.pacer.speed > 1.0  # unpaced (--speed 0), or sped up
+            publish = not fast or now - self._last_truth_wall >= self._truth_min_wall_s
+            if publish:
+                self._last_truth_wall = now
             held = self._held_truth
             if held is not None and held[0] == t_us:  # taken before the frame was held: as the runner saw it
-                self._publish(held[1])
+                if publish:
+                    self._publish(held[1])
             else:
                 snap = self._snapshot()
                 tether = _copy_tether(self.tether_status)
                 self.ring.append(_RingEntry(self._model_builder(snap.state), snap, tether))
-                # Thin out only when running faster than real time on purpose; a real-time loop that
-                # catches up after a hiccup publishes every sample.
-                fast = self.pacer.speed <= 0.0 or self.pacer.speed > 1.0  # unpaced (--speed 0), or sped up
-                if not fast or now - self._last_truth_wall >= self._truth_min_wall_s:
-                    self._last_truth_wall = now
+                if self.hold is not None:
+                    truth_json = self._truth_json(snap)
+                    self.hold.send_truth(t_us, truth_json)
+                    if publish:
+                        self._publish(truth_json)
+                elif publish:
                     self._publish_truth(snap)
         if self.ground_link is not None:
             self.ground_link.serve(t_us)
@@ -878,6 +886,9 @@ class SimulationServer:
         )
         self._event(f"diverged: {exc}")
         self._publish_truth(self._snapshot())
+        if self.hold is not None:  # the samples up to here, and the status that says why it stopped
+            self.hold.send_truth(self.time_us, self._truth_json(self._snapshot()))
+            self.hold.flush()
 
     def _write_divergence_log(self) -> Path | None:
         path = self.divergence_log
