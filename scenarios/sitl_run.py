@@ -7,8 +7,8 @@ sends what it asks for over MAVLink (scenarios/gcs.py) or Zenoh (faults), then r
 up to the next one the timeline may act on: where time alone decides (a hold running, an `at` not
 come: Timeline.needs_observation) the server runs through without stopping. Decisions therefore
 depend only on simulated time and state: with the same seed two runs give the same time series,
-byte for byte. The time series is the server's truth (Zenoh); the mode column comes from the
-autopilot's heartbeats, put on the simulated clock.
+byte for byte. The time series is the server's truth (every sample, over the hold); the mode column
+comes from the autopilot's heartbeats, put on the simulated clock.
 """
 
 from __future__ import annotations
@@ -509,7 +509,7 @@ class VehicleRun:
         """The next frame to hold: the next sampled one, or past every sampled frame whose step time
         alone decides (Timeline.needs_observation without an estimate: a hold or wait running, an `at`
         not come, a retry not due), where updating the timeline would do nothing. Those frames run
-        through without stopping; their truth comes on Zenoh. Never past the run's time limit."""
+        through without stopping; their truth comes over the hold. Never past the run's time limit."""
         state, frame_us = self.state, self.server.frame_us
         due = state["due"]
         while True:
