@@ -102,6 +102,8 @@ class HoldPort:
 
     def send_truth(self, t_us: int, truth_json: bytes) -> None:
         """A truth sample for the runner: sent with the next few, or with the next held frame."""
+        if self.until_us == NEVER_US:  # the runner went away
+            return
         self._pending.append(truth_message(t_us, truth_json))
         if len(self._pending) >= BATCH:
             self.flush()
@@ -115,8 +117,13 @@ class HoldPort:
         try:
             self.runner.sendall(data)
         except OSError as exc:
-            log.warning("frame hold: %s; frames are no longer held", exc)
-            self.until_us = NEVER_US
+            self._gone(exc)
+
+    def _gone(self, why: Exception) -> None:
+        """The runner closed the connection or broke the protocol: say so once, and stop holding."""
+        log.warning("frame hold: %s; frames are no longer held", why)
+        self.until_us = NEVER_US
+        self._pending.clear()
 
     def hold(
         self, t_us: int, truth_json: bytes, serve: Callable[[], None], stopped: Callable[[], bool]
@@ -152,8 +159,7 @@ class HoldPort:
                     if kind == RELEASE:
                         self.until_us = max(self.until_us, until)
         except (OSError, ValueError) as exc:
-            log.warning("frame hold: %s; frames are no longer held", exc)
-            self.until_us = NEVER_US
+            self._gone(exc)
         finally:
             self.held_s += time.perf_counter() - started
 

@@ -885,9 +885,10 @@ class SimulationServer:
             f" The last second of truth is in {path}" if path else "",
         )
         self._event(f"diverged: {exc}")
-        self._publish_truth(self._snapshot())
+        status = self._truth_json(self._snapshot())
+        self._publish(status)
         if self.hold is not None:  # the samples up to here, and the status that says why it stopped
-            self.hold.send_truth(self.time_us, self._truth_json(self._snapshot()))
+            self.hold.send_truth(self.time_us, status)
             self.hold.flush()
 
     def _write_divergence_log(self) -> Path | None:
