@@ -123,30 +123,32 @@ def fly(skip: bool, run_through: bool = False) -> tuple[Pilot, Timeline, list, i
     return pilot, timeline, targets, skipped
 
 
+def assert_same_decisions(flown: tuple, reference: tuple) -> None:
+    """Two flights of `fly`: the same commands at the same times, targets, events and step records."""
+    (pilot, timeline, targets, _), (r_pilot, r_timeline, r_targets, _) = flown, reference
+    assert pilot.log == r_pilot.log
+    assert np.array_equal(np.array(targets), np.array(r_targets), equal_nan=True)
+    assert timeline.events == r_timeline.events
+    assert [(r.started, r.finished, r.outcome) for r in timeline.records] == [
+        (r.started, r.finished, r.outcome) for r in r_timeline.records]
+
+
 def test_frames_said_to_need_no_observation_are_decided_the_same_without_it():
-    observing, o_timeline, o_targets, _ = fly(skip=False)
-    skipping, s_timeline, s_targets, skipped = fly(skip=True)
-    assert o_timeline.completed, o_timeline.failure
-    assert skipping.log == observing.log
-    assert np.array_equal(np.array(s_targets), np.array(o_targets), equal_nan=True)
-    assert s_timeline.events == o_timeline.events
-    assert [(r.started, r.finished, r.outcome) for r in s_timeline.records] == [
-        (r.started, r.finished, r.outcome) for r in o_timeline.records]
+    observing = fly(skip=False)
+    skipping = fly(skip=True)
+    assert observing[1].completed, observing[1].failure
+    assert_same_decisions(skipping, observing)
     # The climb, the holds, the wait, the arm's retry and the `at` steps' waits: most of the flight.
-    assert skipped > 0.5 * len(o_targets), (skipped, len(o_targets))
-    assert observing.arms == 2  # the refusal was retried
+    assert skipping[3] > 0.5 * len(observing[2]), (skipping[3], len(observing[2]))
+    assert observing[0].arms == 2  # the refusal was retried
 
 
 def test_frames_time_alone_decides_need_no_update_at_all():
-    observing, o_timeline, o_targets, _ = fly(skip=False)
-    running, r_timeline, r_targets, ran_through = fly(skip=False, run_through=True)
-    assert running.log == observing.log
-    assert np.array_equal(np.array(r_targets), np.array(o_targets), equal_nan=True)
-    assert r_timeline.events == o_timeline.events
-    assert [(r.started, r.finished, r.outcome) for r in r_timeline.records] == [
-        (r.started, r.finished, r.outcome) for r in o_timeline.records]
+    observing = fly(skip=False)
+    running = fly(skip=False, run_through=True)
+    assert_same_decisions(running, observing)
     # The holds, the wait, the arm's retry and the `at` steps' waits (the climb needs the estimate).
-    assert ran_through > 0.4 * len(o_targets), (ran_through, len(o_targets))
+    assert running[3] > 0.4 * len(observing[2]), (running[3], len(observing[2]))
 
 
 def test_a_step_that_acts_or_watches_needs_the_observation():
