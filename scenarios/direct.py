@@ -486,7 +486,7 @@ def run_direct(scenario: Scenario, progress: Callable[[float], None] | None = No
     )
     if hovering:
         timeline.target = state.position.copy()
-    links = ground_winch.most_links(config) if world_.winch is not None else world_.model.links
+    links = config.most_links if world_.winch is not None else world_.model.links
     recording = Recording(links=links, motors=len(world_.rotors.speeds))
     frame_s = 1.0 / config.rates.sensor_hz
     steps = config.steps_per_frame

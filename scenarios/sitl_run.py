@@ -31,7 +31,7 @@ from scenarios.recording import Recording, Sample, on_ground
 from scenarios.server_channel import ServerChannel
 from scenarios.spec import PARAM_SPECS, Scenario
 from scenarios.timeline import Timeline
-from sitl import faults, ground_winch, json_text
+from sitl import faults, json_text
 from sitl.frame_hold import HELD, TRUTH
 from sitl.geodesy import Geodetic, LocalFrame
 
@@ -550,7 +550,7 @@ class VehicleRun:
         gcs.close()
         if self.channel is not None:
             self.channel.close()
-        recording = Recording(links=ground_winch.most_links(self.config), motors=4)  # a winch grows links
+        recording = Recording(links=self.config.most_links, motors=4)  # a winch grows links
         final = self.state["latest"]["time_usec"] if self.state["latest"] is not None else 0
         target_index, targets = 0, self.targets
         for t in sorted(k for k in self.truths if k <= final):

@@ -478,6 +478,13 @@ class SimConfig:
     def frame_us(self) -> int:
         return 1_000_000 // self.rates.sensor_hz
 
+    @property
+    def most_links(self) -> int:
+        """The most links the tether can have: the configured ones, or with the winch all the drum's cable."""
+        if not self.winch.enabled:
+            return self.tether.links
+        return math.ceil(self.winch.max_length / self.tether.link_length) + 1
+
 
 # ------------------------------------------------------------------------------------------ presets
 # PX4's iris, as Gazebo-classic models it (PX4-SITL_gazebo-classic models/iris/iris.sdf.jinja): base

@@ -96,13 +96,6 @@ def config_problem(config: SimConfig) -> tuple[str, str] | None:
     return None
 
 
-def most_links(config: SimConfig) -> int:
-    """The most links the tether can have: the configured ones, or with the winch all the drum's cable."""
-    if not config.winch.enabled:
-        return config.tether.links
-    return math.ceil(config.winch.max_length / config.tether.link_length) + 1
-
-
 def _key_of(message: str, prefix: str) -> str:
     if prefix in message:
         name = message.split(prefix, 1)[1].split()[0]
