@@ -14,7 +14,7 @@ time); `--strict` exits 1 unless the rows agree and 2 workers give at least 1.8x
 
 Before each repeat it measures the machine's own ceiling for two processes: a fixed pure-Python loop
 alone, then two copies of it at once (fresh processes). On a host whose two virtual CPUs do not run
-two processes at full speed each (this KVM guest gave 1.3 - 1.7x), no sweep can do better than that
+two processes at full speed each (this KVM guest gave 1.2 - 2.0x within minutes), no sweep can beat that
 ratio, whatever the sweep does; the speed-up is printed against it as well.
 """
 
@@ -58,7 +58,7 @@ def child(runs: int, workers: int, out: Path) -> None:
 
 
 def _busy_loop(_: int = 0) -> float:
-    """CPU seconds of wall for a fixed pure-Python loop (about half a second on this machine)."""
+    """Wall seconds of a fixed pure-Python loop (about half a second on this machine)."""
     start = time.perf_counter()
     total = 0
     for i in range(6_000_000):
