@@ -20,7 +20,8 @@ The wire (TCP on loopback, one runner, little-endian):
 
 Until the first release the horizon is 0: the first frame is held. The runner acts on a held frame
 (commands, waiting for their acknowledgements; faults, waiting until the server queued them) and then
-releases; the server applies queued faults after the send, before it computes the next frame.
+releases; the server applies queued faults before it computes the next frame (while it holds, or
+after the send), so a fault acts from the next frame's physics on, as it did when the runner relayed.
 """
 
 from __future__ import annotations
