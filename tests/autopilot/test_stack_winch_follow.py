@@ -199,8 +199,12 @@ def test_the_servers_truck_is_followed_with_the_tether_anchored_on_it(tmp_path):
     FOLLOW_TARGET on the ground link; the autopilot follows it, the reach measured from the truck."""
     gcs_port = free_port()
     config = tmp_path / "truck.toml"
+    # The truck sets off at 60 s of simulated time: the take-off and the switch to follow must come
+    # first, and at the stack tests' 8x that is 7.5 s of wall for this test's ground station (at 30 s,
+    # a clean-clone run on a loaded machine saw the truck leave during the climb: the taut tether's
+    # tension failsafe sent the vehicle home).
     config.write_text(
-        "[base]\nkind = 'truck'\nspeed = 2.0\nstart_time = 30.0\nanchor_offset = [0.0, 0.0, 0.0]\n"
+        "[base]\nkind = 'truck'\nspeed = 2.0\nstart_time = 60.0\nanchor_offset = [0.0, 0.0, 0.0]\n"
         f"[ground_link]\ngcs_address = '127.0.0.1:{gcs_port}'\n"
     )
     params = ("--param", "TET_ANCHOR_MODE=1", "--param", "FLW_TGT_HT=5", "--param", "TET_ANCHOR_N=0")
