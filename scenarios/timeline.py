@@ -105,10 +105,11 @@ class Timeline:
         step = self.steps[self.index]
         if self.phase == "trigger":
             return not (now < self.retry_at - 1e-9 or (step.at is not None and now < step.at - 1e-9))
-        if step.action in ("hold", "wait"):
-            return now - self.phase_since >= step.args["duration"] - 1e-9  # it ends: the next step acts
-        if step.action in ("takeoff", "goto") and step.args.get("wait", True) and believed is not None:
-            return self._finished(step, now, {}, believed)  # done: the next step acts
+        timed = step.action in ("hold", "wait")  # _finished reads the clock alone for these
+        judged = step.action in ("takeoff", "goto") and step.args.get("wait", True) and believed is not None
+        if timed or judged:
+            # done: the next step acts (a timed step's end does not look at the position)
+            return self._finished(step, now, {}, self.target if believed is None else believed)
         return True
 
     def update(

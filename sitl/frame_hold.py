@@ -143,11 +143,9 @@ class HoldPort:
             else:
                 serve()
         self.holds += 1
+        self._pending.append(held_message(t_us, truth_json))  # after every sample before it
+        self.flush()
         try:
-            self._pending.append(held_message(t_us, truth_json))
-            data = b"".join(self._pending)
-            self._pending.clear()
-            self.runner.sendall(data)
             while self.until_us <= t_us and not stopped():
                 ready, _, _ = select.select([self.runner], [], [], 0.005)
                 if not ready:

@@ -722,8 +722,7 @@ class SimulationServer:
                     self._publish(held[1])
             else:
                 snap = self._snapshot()
-                tether = _copy_tether(self.tether_status)
-                self.ring.append(_RingEntry(self._model_builder(snap.state), snap, tether))
+                self._keep_in_ring(snap)
                 if self.hold is not None:
                     truth_json = self._truth_json(snap)
                     self.hold.send_truth(t_us, truth_json)
@@ -735,6 +734,10 @@ class SimulationServer:
             self.ground_link.serve(t_us)
 
     # ================================================================== truth
+    def _keep_in_ring(self, snap: truth.Snapshot) -> None:
+        """A truth sample into the last second the divergence log keeps (its model built only then)."""
+        self.ring.append(_RingEntry(self._model_builder(snap.state), snap, _copy_tether(self.tether_status)))
+
     def _truth_model(self, state: State) -> object:
         """The model whose cut matches `state`: with the winch, the present length's."""
         return self.model if self.winch is None else self.winch.model_of(state)
@@ -859,8 +862,7 @@ class SimulationServer:
         t_us = self.time_us
         snap = self._snapshot()
         if t_us >= self.next_truth_us:
-            tether = _copy_tether(self.tether_status)
-            self.ring.append(_RingEntry(self._model_builder(snap.state), snap, tether))
+            self._keep_in_ring(snap)
         payload = self._truth_json(snap)
         self._held_truth = (t_us, payload)
         return payload
