@@ -3,7 +3,9 @@
 Attitude: a Mahony complementary filter on SO(3). The gyro is integrated; the accelerometer pulls
 roll and pitch toward its gravity direction (trusted only when the specific force is near 1 g, so
 manoeuvres do not tilt the estimate); the magnetometer corrects heading only, through the yaw axis
-alone, so a disturbed field never tilts the vehicle; a slow integral learns the gyro bias.
+alone, so a disturbed field never tilts the vehicle; a slow integral learns the gyro bias. It starts
+from a start-up alignment (StartupAlignment): the first attitude from averaged samples and the gyro
+bias from the mean rate at rest.
 
 Position: per NED axis a 3-state Kalman filter [position, velocity, accelerometer bias] driven by
 the accelerometer rotated to NED, corrected by GPS position and velocity and by baro altitude. The
@@ -37,6 +39,10 @@ DIVERGED_TIME_S = 2.0
 MOTION_ACCEL_TAU = 0.15  # s, low-pass of the GPS-velocity derivative
 MAX_GPS_EPH_FOR_ORIGIN = 5.0  # m
 POSITION_VARIANCE_OK = 4.0  # m^2, horizontal position variance below which the position is usable
+ALIGN_HALF_S = 0.5  # s, each of the two halves of the start-up alignment's window
+STILL_RATE = math.radians(0.2)  # rad/s: the two halves' mean rates differ by less when standing still
+ALIGN_ACCEL_TOLERANCE = 0.2  # of gravity: a specific force further from 1 g restarts the window
+ALIGN_ATTEMPTS = 3  # windows compared before aligning without a gyro calibration (the vehicle moves)
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,73 @@ class _Settings:
     baro_variance: np.ndarray  # (1,), m^2
 
 
+class StartupAlignment:
+    """The first attitude and the gyro bias from a second of samples at rest.
+
+    Why: one noisy accelerometer sample puts the first tilt ~0.4 deg off, and an uncalibrated gyro bias
+    b leaves a tilt error of b / ATT_W_ACC while the slow integral learns it (~20 s); a steep field
+    (inclination I) turns either into a heading error tan(I) times larger (3.8x at Reykjavik), and the
+    bias integral takes up part of that heading transient as a yaw-rate bias: 3 deg of true yaw error
+    in a hover there. ArduPilot calibrates its gyros at boot while two successive mean rates agree
+    (AP_InertialSensor::init_gyro); PX4's EKF2 aligns its tilt on a low-passed accelerometer
+    (Ekf::initialiseTilt). Here: two halves of ALIGN_HALF_S each; when their mean rates agree within
+    STILL_RATE the mean rate is the bias and the mean accelerometer and magnetometer give the attitude.
+    A vehicle that keeps moving (a rolling deck) is aligned after ALIGN_ATTEMPTS windows on its last
+    half's means, with the bias left to the filter's integral. A constant rotation (a truck turning
+    steadily at start-up) cannot be told from a bias, as for ArduPilot's calibration.
+    """
+
+    def __init__(self) -> None:
+        self.attempts = 0
+        self.gyro_calibrated = False
+        self._halves: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (gyro, accel, mag) means
+        self._restart_half()
+
+    def _restart_half(self) -> None:
+        self._time = 0.0
+        self._count = 0
+        self._gyro = np.zeros(3)
+        self._accel = np.zeros(3)
+        self._mag = np.zeros(3)
+        self._mag_count = 0
+
+    def add(
+        self, dt: float, gyro: np.ndarray, accel: np.ndarray, mag: np.ndarray | None, gravity: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Take one sample; returns (accelerometer, magnetometer, gyro bias) once aligned, else None."""
+        if abs(norm(accel) - gravity) > ALIGN_ACCEL_TOLERANCE * gravity:
+            self._halves.clear()  # a shock or free fall: not standing
+            self._restart_half()
+            return None
+        self._time += dt
+        self._count += 1
+        self._gyro += gyro
+        self._accel += accel
+        if mag is not None:
+            self._mag += mag
+            self._mag_count += 1
+        if self._time < ALIGN_HALF_S:
+            return None
+        half = (
+            self._gyro / self._count,
+            self._accel / self._count,
+            self._mag / self._mag_count if self._mag_count else np.zeros(3),
+        )
+        self._restart_half()
+        self._halves.append(half)
+        if len(self._halves) < 2:
+            return None
+        (gyro_a, accel_a, mag_a), (gyro_b, accel_b, mag_b) = self._halves
+        if norm(gyro_b - gyro_a) < STILL_RATE:
+            self.gyro_calibrated = True
+            return 0.5 * (accel_a + accel_b), 0.5 * (mag_a + mag_b), 0.5 * (gyro_a + gyro_b)
+        self.attempts += 1
+        if self.attempts >= ALIGN_ATTEMPTS:
+            return accel_b, mag_b, np.zeros(3)
+        del self._halves[0]
+        return None
+
+
 class AttitudeFilter:
     """Mahony filter. State: R (body -> NED) and the gyro bias (rad/s, body)."""
 
@@ -69,6 +142,7 @@ class AttitudeFilter:
         self.status = np.array([math.inf, 0.0, 0.0, 0.0])
         self._rates = np.zeros(3)
         self._no_mag = np.zeros(3)
+        self.alignment = StartupAlignment()
 
     @property
     def tilt_error(self) -> float:
@@ -80,6 +154,20 @@ class AttitudeFilter:
 
     def reset(self) -> None:
         self.__init__()
+
+    def align(
+        self, dt: float, gyro: np.ndarray, accel: np.ndarray, mag: np.ndarray | None, gravity: float,
+        declination: float,
+    ) -> bool:
+        """Feed the start-up alignment; True once the filter has its first attitude and gyro bias."""
+        aligned = self.alignment.add(dt, gyro, accel, mag, gravity)
+        if aligned is None:
+            return False
+        accel_mean, mag_mean, bias = aligned
+        if not self.initialise(accel_mean, mag_mean, declination):
+            return False
+        self.gyro_bias[:] = bias
+        return True
 
     def initialise(self, accel: np.ndarray, mag: np.ndarray, declination: float) -> bool:
         """Roll and pitch from the accelerometer, yaw from the tilt-compensated magnetometer."""
@@ -190,6 +278,7 @@ class Estimator:
         self.model_declination: float | None = None  # rad, from the World Magnetic Model at the origin
         self._settings_version = -1
         self._settings_cache: _Settings | None = None
+        self.notices: list[tuple[bool, str]] = []  # (a warning?, text) for the ground station's STATUSTEXT
 
     def reset(self) -> None:
         """Forget everything: the simulator restarted or time ran backwards."""
@@ -241,8 +330,13 @@ class Estimator:
             if self.last_gps_usec < 0 or (imu.time_usec - self.last_gps_usec) * 1e-6 > cfg.gps_timeout:
                 self.motion_accel[:] = 0.0  # GPS silent: no acceleration to compensate
             if not att.initialised:
-                if not att.initialise(imu.accel, imu.mag, declination):
+                if not att.align(dt, imu.gyro, imu.accel, mag, g, declination):
                     return
+                self.notices.append(
+                    (False, "Gyro calibrated at start-up")
+                    if att.alignment.gyro_calibrated
+                    else (True, "Gyro calibration skipped: vehicle moving, bias learned in flight")
+                )
             rates = att.update(
                 dt, imu.gyro, imu.accel, mag, g, cfg.w_acc, cfg.w_mag, cfg.w_bias, declination,
                 self.motion_accel,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot_bridge import control
-from autopilot_bridge.commander import Commander, LinkStatus
+from autopilot_bridge.commander import INFO, WARNING, Commander, LinkStatus
 from autopilot_bridge.estimator import Estimator
 from autopilot_bridge.follow_target import FollowTracker
 from autopilot_bridge.mission import (
@@ -99,6 +99,10 @@ class FlightStack:
         )
         self.last_time_usec = imu.time_usec
         self.estimator.update_imu(imu)
+        if self.estimator.notices:
+            for warning, text in self.estimator.notices:
+                self.commander.say(WARNING if warning else INFO, text)
+            self.estimator.notices.clear()
         est = self.estimator.estimate
         g = self.gains
         if self.position_task.due(imu.time_usec):

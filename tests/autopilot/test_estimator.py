@@ -66,6 +66,57 @@ def test_attitude_converges_from_rest_including_heading_and_gyro_bias():
     np.testing.assert_allclose(est.attitude.gyro_bias, bias, atol=0.003)
 
 
+def feed_imu(est, seconds, t, gyro, accel=None, rng=None):
+    """IMU samples at 250 Hz (level, still unless `gyro` says otherwise); returns the next time."""
+    rng = np.random.default_rng(t) if rng is None else rng
+    for k in range(round(seconds * 250)):
+        rate = gyro(k * 0.004) if callable(gyro) else gyro
+        force = np.array([0.0, 0.0, -G]) if accel is None else accel
+        est.update_imu(
+            ImuSample(t, force + rng.normal(0, 0.05, 3), rate + rng.normal(0, 0.005, 3), FIELD, 1000.0, 8191)
+        )
+        t += 4000
+    return t
+
+
+def test_the_start_up_alignment_calibrates_the_gyro_on_a_second_at_rest():
+    """The first attitude waits for two half-second means of the gyro that agree; then the bias is their
+    mean (not the slow integral's ~20 s), and the tilt is the mean accelerometer's (not one sample's)."""
+    est = Estimator(ParamTable())
+    bias = np.array([0.006, -0.006, 0.004])  # 3 sigma of the simulator's gyro_initial_bias
+    rng = np.random.default_rng(8)
+    t = feed_imu(est, 0.9, 1_000_000, bias, rng=rng)
+    assert not est.attitude.initialised
+    t = feed_imu(est, 0.2, t, bias, rng=rng)
+    assert est.attitude.initialised and est.attitude.alignment.gyro_calibrated
+    np.testing.assert_allclose(est.attitude.gyro_bias, bias, atol=0.001)  # 3 sigma of a 1 s mean
+    roll, pitch, _ = to_euler(est.estimate.attitude)
+    assert math.hypot(roll, pitch) < math.radians(0.05)  # one sample's noise is 0.3 deg
+    assert est.notices == [(False, "Gyro calibrated at start-up")]
+
+
+def test_a_shock_restarts_the_alignment_and_a_moving_vehicle_is_aligned_without_calibration():
+    est = Estimator(ParamTable())
+    t = feed_imu(est, 0.8, 1_000_000, np.zeros(3))
+    t = feed_imu(est, 0.02, t, np.zeros(3), accel=np.array([0.0, 0.0, -2.0 * G]))  # a bump: start again
+    t = feed_imu(est, 0.9, t, np.zeros(3))
+    assert not est.attitude.initialised
+    t = feed_imu(est, 0.2, t, np.zeros(3))
+    assert est.attitude.initialised and est.attitude.alignment.gyro_calibrated
+
+    def deck(s: float) -> np.ndarray:  # rolling +-3 deg at 0.2 Hz: the mean rate keeps changing
+        return np.array([math.radians(3.0) * 2 * math.pi * 0.2 * math.cos(2 * math.pi * 0.2 * s), 0.0, 0.0])
+
+    rolling = Estimator(ParamTable())
+    t = feed_imu(rolling, 1.9, 1_000_000, deck)
+    assert not rolling.attitude.initialised
+    feed_imu(rolling, 0.2, t, lambda s: deck(s + 1.9))
+    assert rolling.attitude.initialised and not rolling.attitude.alignment.gyro_calibrated
+    assert rolling.attitude.alignment.attempts == 3
+    np.testing.assert_allclose(rolling.attitude.gyro_bias, np.zeros(3), atol=1e-4)  # the integral's start
+    assert rolling.notices == [(True, "Gyro calibration skipped: vehicle moving, bias learned in flight")]
+
+
 def test_position_converges_to_gps_and_reports_health():
     rng = np.random.default_rng(4)
     est = Estimator(ParamTable())

@@ -12,7 +12,7 @@ from closed_loop import SENSOR_DT, ClosedLoop
 
 from autopilot_bridge import geo
 from autopilot_bridge import mission as m
-from autopilot_bridge.commander import ACCEPTED, DENIED, TEMPORARILY_REJECTED
+from autopilot_bridge.commander import ACCEPTED, DENIED, INFO, TEMPORARILY_REJECTED
 from autopilot_bridge.rotation import to_euler
 from autopilot_bridge.topics import LandedState, NavState
 
@@ -54,6 +54,15 @@ def test_arming_is_refused_until_the_estimate_has_converged():
     assert result.result == DENIED and result.reason.startswith("Preflight Fail: ")  # PX4's wording
     assert not cl.stack.commander.armed
     assert cl.stack.commander.arm(force=True).accepted  # force bypasses the checks
+
+
+def test_the_start_up_gyro_calibration_is_told_to_the_ground_station_once():
+    cl = ClosedLoop()
+    cl.run(0.9)
+    assert not cl.stack.estimator.attitude.initialised  # still averaging its first second
+    cl.run(2.0)
+    assert cl.stack.estimator.attitude.initialised
+    assert [t for t in cl.stack.commander.texts if "Gyro" in t[1]] == [(INFO, "Gyro calibrated at start-up")]
 
 
 def test_takeoff_hold_at_five_metres_with_the_default_tether(flight):
@@ -277,8 +286,11 @@ def test_estimator_failure_in_flight_lands():
 
 
 def p_set_low_tension(cl):
-    """TET_FAIL_ACT RTL with a limit below what the tether weighs: the tension failsafe fires."""
+    """TET_FAIL_ACT RTL with the lowest limit, held no time: the tension failsafe fires. (The estimate
+    falls from ~0.6 N at 3 m to ~0.2 - 0.5 N while the tether settles on the ground in a landing: held
+    1 s, the limit fired or not with a 0.05 N change of the landing's estimate.)"""
     cl.stack.params.set("TET_FAIL_ACT", 2)
+    cl.stack.params.set("TET_TENSION_T", 0.0)
     return cl.stack.params.set("TET_TENSION_MAX", 0.5)
 
 

@@ -66,11 +66,13 @@ def test_heading_estimate_is_right_and_held_far_from_the_default_home(tmp_path, 
         errors = sorted(abs(wrap(yaw - START_YAW_DEG)) for _, yaw in airborne)
         typical, worst = errors[len(errors) // 2], errors[-1]
         print(home, "true yaw error in the air: median", typical, "worst", worst)
-        # A wrong declination would be off by its whole error (14 deg at Reykjavik) all the time: the
-        # median shows it. A weak horizontal field (Reykjavik: 0.13 gauss) lets the take-off transient
-        # turn the vehicle a few degrees (up to 5.1 seen in a loaded run): the worst is bounded looser.
-        assert typical < 2.5
-        assert worst < 8.0
+        # A wrong declination would be off by its whole error (4 deg at Lisbon, 14 at Reykjavik) all the
+        # time: the median shows it. A steep field (Reykjavik: 75 deg) turns a tilt error into a heading
+        # error 3.8 times larger; before the start-up gyro calibration an unlearned bias gave a median
+        # of 3.1 deg there (a CI run) and a worst of 5.1; with it, medians of 0.02 - 0.26 and worsts
+        # up to 0.42 deg in nine runs.
+        assert typical < 1.0
+        assert worst < 3.0
     finally:
         truth.close()
         gcs.close()
