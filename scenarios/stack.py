@@ -22,6 +22,7 @@ from pathlib import Path
 import tomli_w
 
 from autopilot_bridge.params import ParamTable
+from scenarios.ports import free_port
 from scenarios.processes import die_with_parent
 from sitl import config as sim_config
 
@@ -29,13 +30,6 @@ log = logging.getLogger("scenarios.stack")
 TETHERSIM = [sys.executable, "-m", "scenarios.cli"]
 STOP_TIMEOUT_S = 5.0
 READY_LINE = "listening for the autopilot"  # sitl/server.py logs it once everything is up
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A port nobody listens on now (bind to 0 and ask); the child binds it a moment later."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass

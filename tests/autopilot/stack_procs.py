@@ -19,6 +19,8 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
+from scenarios import ports
+
 ROOT = Path(__file__).resolve().parents[2]
 TETHERSIM = [sys.executable, "-m", "scenarios.cli"]
 # Lockstep, paced at no more than 8 times real time. Unpaced, the stack now runs 10 - 15x on an idle
@@ -30,30 +32,13 @@ LOCKSTEP_SPEED = "8"
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A free loopback port (UDP unless told), below the kernel's ephemeral range (scenarios.ports)."""
+    return ports.free_port(kind)
 
 
 def free_port_block(count: int, kind: int = socket.SOCK_DGRAM) -> int:
     """A base port with `count` consecutive free ports after it (instance i takes base + i)."""
-    for _ in range(200):
-        base = free_port(kind)
-        if base + count >= 65536:
-            continue
-        sockets = []
-        try:
-            for i in range(count):
-                s = socket.socket(socket.AF_INET, kind)
-                sockets.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in sockets:
-                s.close()
-    raise RuntimeError(f"no block of {count} free ports")
+    return ports.free_port_block(count, kind)
 
 
 def wait_tcp(port: int, timeout: float = 60.0) -> None:

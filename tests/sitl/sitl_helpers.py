@@ -18,14 +18,15 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from scenarios import ports
+
 REPO = Path(__file__).resolve().parents[2]
 STARTUP_TIMEOUT_S = 180.0  # generous: the first start after a vehicle_model edit recompiles numba kernels
 
 
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A free loopback TCP port, below the kernel's ephemeral range (scenarios.ports)."""
+    return ports.free_port(socket.SOCK_STREAM)
 
 
 class ServerProcess:

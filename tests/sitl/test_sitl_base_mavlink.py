@@ -16,6 +16,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_helpers import FakeAutopilot, ServerProcess
 
+from scenarios import ports
 from sitl import config as sim_config
 from sitl import world
 from sitl.geodesy import Geodetic, LocalFrame
@@ -37,14 +38,8 @@ CONFIG = """
 """
 
 
-def udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_follow_target_and_winch_status_reach_the_gcs_and_the_autopilot(tmp_path):
-    gcs_port, autopilot_port = udp_port(), udp_port()
+    gcs_port, autopilot_port = ports.free_port(socket.SOCK_DGRAM), ports.free_port(socket.SOCK_DGRAM)
     text = textwrap.dedent(CONFIG.format(gcs=gcs_port, autopilot=autopilot_port))
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
     autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the autopilot's GCS link (udp_link)

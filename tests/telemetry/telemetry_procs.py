@@ -15,6 +15,7 @@ from typing import Any
 
 import zenoh
 
+from scenarios import ports
 from sitl.config import ZenohConfig
 from sitl.zenoh_link import open_session
 
@@ -27,9 +28,8 @@ FAKE_VEHICLE = "fake1"  # the <vehicle> of the shared stand-in stack (conftest.f
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A free loopback port (TCP unless told), below the kernel's ephemeral range (scenarios.ports)."""
+    return ports.free_port(kind)
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float, interval: float = 0.1) -> Any:
