@@ -79,7 +79,7 @@ def test_ship_deck_hover_passes_in_sitl_with_the_base_in_the_tlog(tmp_path: Path
 
 SHORT_FOLLOW = """
 name = "short_follow"
-description = "truck_follow cut short: the truck sets off at 12 s, the vehicle follows it 10 m up for 10 s."
+description = "truck_follow cut short: the truck sets off at 16 s, the vehicle follows it 10 m up for 12 s."
 mode = "sitl"
 seed = 3
 
@@ -100,7 +100,12 @@ kind = "truck"
 speed = 3.0
 max_acceleration = 1.0
 max_jerk = 1.0
-start_time = 12.0
+start_time = 16.0  # after the take-off (done at 12.9 s) and the join: as the follow step starts
+
+[sensors.gps]  # the follow is measured, not the navigation: no wandering GNSS error (by default 0.3 m
+horizontal_wander_m = 0.0  # a horizontal axis and 0.5 m vertical, RMS: together ~1 m of truth error
+vertical_wander_m = 0.0    # standing still, half the criterion's metre in a run)
+vertical_noise_m = 0.05    # the local origin's altitude is one fix: its noise offsets the whole flight
 
 [initial]
 state = "landed"
@@ -112,6 +117,12 @@ action = "arm"
 [[steps]]
 action = "takeoff"
 altitude = 10.0
+
+[[steps]]  # over to the place above the winch (1 m north of the take-off point), the truck at rest
+name = "join"
+action = "follow"
+up = 10.0
+duration = 3.0
 
 [[steps]]
 name = "follow"
