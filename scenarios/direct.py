@@ -82,7 +82,7 @@ class DirectWorld:
     thrust: float = 0.0
     moment: np.ndarray = field(default_factory=lambda: np.zeros(3))
     applied: np.ndarray = field(default_factory=lambda: np.zeros(4))
-    winch: ground_winch.GroundWinch | None = None  # [winch] on: it steps the tether; `model` is its cut
+    winch: ground_winch.GroundWinch | None = None  # [winch] on: it steps the tether (see current_model)
 
     @classmethod
     def build(cls, config: SimConfig, start: Initial) -> DirectWorld:
@@ -108,9 +108,15 @@ class DirectWorld:
                 raise
             raise SimulationDiverged(str(exc), self.state.time) from None
         self.state = state
-        if self.winch is not None:
-            self.model = self.winch.model_of(state)
         self.applied = np.array(commands, dtype=float)
+
+    def current_model(self) -> TetheredMulticopter:
+        """The model of the present state. With the winch it is the tether's present cut, built when
+        asked (a sample, not every frame: the winch steps without it, and the base's anchor is the
+        same in every cut)."""
+        if self.winch is not None:
+            self.model = self.winch.model_of(self.state)
+        return self.model
 
     def apply(self, command: faults.Command) -> str | None:
         """Apply a fault or wind command now; None, or why it cannot be applied."""
@@ -510,15 +516,15 @@ def run_direct(scenario: Scenario, progress: Callable[[float], None] | None = No
     run = DirectRun(recording, timeline, sample_hz=config.rates.sensor_hz / sample_every)
     while True:
         now = frame * frame_s
-        model = world_.model
         state = world_.state
         if frame % sample_every == 0:  # the timeline acts, and a row is written, at every sample
+            model = world_.current_model()
             tension = model.tether_force(state, world_.thrust, world_.moment) if model.links else np.zeros(3)
             timeline.update(
                 now, observation(now, state, model, tension, pilot, timeline), state.position, session
             )
             state = world_.state  # a snag or break replaces the state
-            model = world_.model
+            model = world_.current_model()
             recording.add(_sample(now, state, model, world_, tension, timeline, pilot))
             if progress is not None and frame % (25 * sample_every) == 0:
                 progress(now)

@@ -124,14 +124,15 @@ class TetheredMulticopter:
             return point[:3], point[3:]
         return np.array(self.tether.anchor, dtype=float), np.zeros(3)
 
-    def scalars_at(self, t: float) -> np.ndarray:
-        """The kernels' scalar vector with the anchor where its base has it at time t."""
+    def scalars_at(self, t: float, anchor: np.ndarray | None = None) -> np.ndarray:
+        """The kernels' scalar vector with the anchor where its base has it at time t (`anchor`: that
+        row, anchor_point's, when the caller has it already)."""
         if not self.tether.moving_base:
             return self._scalars
         scal = self._scalars.copy()
-        position, velocity = self.anchor_at(t)
-        scal[F.ANCHOR_X:F.ANCHOR_Z + 1] = position
-        scal[F.ANCHOR_VX:F.ANCHOR_VZ + 1] = velocity
+        row = anchor_point(self.tether.base, t) if anchor is None else anchor
+        scal[F.ANCHOR_X:F.ANCHOR_Z + 1] = row[:3]
+        scal[F.ANCHOR_VX:F.ANCHOR_VZ + 1] = row[3:]
         return scal
 
     def anchor_track(self, t: float, dt: float) -> np.ndarray | None:

@@ -6,6 +6,7 @@ and names the field that is wrong, so a bad configuration never reaches the inte
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -174,6 +175,21 @@ class TetherParams:
             if n == 0:
                 raise ValueError("TetherParams.anchor needs at least one link")
             object.__setattr__(self, "anchor", _vector("TetherParams.anchor", self.anchor, (3,)))
+
+    def with_links(self, node_mass: Sequence[float], link_length: Sequence[float]) -> TetherParams:
+        """This tether cut to one link per length, with these node masses: a reeling tether's present
+        cut. Only the two sequences are checked; the rest was when this tether was made (checking the
+        moving base's place at t = 0 again was most of a cut's cost, and the winch makes one a sample)."""
+        links = len(link_length)
+        if links == 0 and self.anchor is not None:
+            raise ValueError("TetherParams.anchor needs at least one link")
+        cut = copy.copy(self)  # a frozen dataclass copied field by field, without __post_init__
+        object.__setattr__(cut, "links", links)
+        object.__setattr__(cut, "node_mass", _per_link("TetherParams.node_mass", node_mass, links, _positive))
+        object.__setattr__(
+            cut, "link_length", _per_link("TetherParams.link_length", link_length, links, _positive)
+        )
+        return cut
 
     @property
     def moving_base(self) -> bool:

@@ -108,8 +108,7 @@ class ReelingTether:
             vehicle = dataclasses.replace(vehicle, mass=self.span_mass(1, last))
         else:
             masses[-2] = self.span_mass(links, last)
-        tether = dataclasses.replace(self.tether, links=links, node_mass=masses, link_length=lengths)
-        return TetheredMulticopter(vehicle, tether, self.environment)
+        return TetheredMulticopter(vehicle, self.tether.with_links(masses, lengths), self.environment)
 
     def model(self, links: int) -> TetheredMulticopter:
         """The cached model for n links; the compiled step overwrites its last link and node n-1 mass."""
@@ -119,6 +118,10 @@ class ReelingTether:
 
     def model_of(self, s: State) -> TetheredMulticopter:
         return self.exact_model(s.links, s.reel_length)
+
+    def anchor_track(self, s: State, dt: float) -> np.ndarray | None:
+        """The moving base's anchor at the RK4 stages of a step of dt from s (None: a fixed anchor)."""
+        return self.model(s.links).anchor_track(s.time, float(dt))
 
     # ----------------------------------------------------------------- states
     def start(self, s: State, last: float, rate: float = 0.0) -> State:
@@ -194,8 +197,10 @@ class ReelingTether:
                 "gravity_of_inflow": -inflow_rate * g * node[2]}
 
     def tension(self, s: State, thrust: float = 0.0, moment: np.ndarray | None = None,
-                reel_acceleration: float = 0.0, drum: np.ndarray | None = None) -> float:
-        """Tension of the last link t_n (N) at s: what a load cell at the drum reads (fast path)."""
+                reel_acceleration: float = 0.0, drum: np.ndarray | None = None,
+                anchor: np.ndarray | None = None) -> float:
+        """Tension of the last link t_n (N) at s: what a load cell at the drum reads (fast path).
+        `anchor`: the moving base's anchor row at s.time, when the caller has it (anchor_track's first)."""
         n, last = s.links, s.reel_length
         m = self.model(n)
         links, mass = m._links.copy(), m.node_mass.copy()
@@ -210,18 +215,20 @@ class ReelingTether:
         accel, d_omega, d_w, tension = np.empty((n + 1, 3)), np.empty(3), np.empty((n, 3)), np.empty(n)
         dynamics.rates(s.position, s.velocity, s.attitude, s.body_rates, s.link_directions, s.link_rates,
                        float(thrust), np.zeros(3) if moment is None else np.asarray(moment, dtype=float),
-                       m.wind_at(s.time), links, mass, m.scalars_at(s.time), m._J, m._J_inv, m._gear,
+                       m.wind_at(s.time), links, mass, m.scalars_at(s.time, anchor), m._J, m._J_inv, m._gear,
                        m._work, accel, d_omega, d_w, tension, True, s.reel_rate, known,
                        self.reel.linear_density, compliance)
         return float(tension[-1])
 
     # ----------------------------------------------------------------- dynamics
     def step(self, s: State, dt: float, thrust: float = 0.0, moment: np.ndarray | None = None,
-             reel_acceleration: float = 0.0, drum: np.ndarray | None = None) -> State:
+             reel_acceleration: float = 0.0, drum: np.ndarray | None = None,
+             track: np.ndarray | None = None) -> State:
         """One RK4 step with l-ddot = reel_acceleration (m/s^2) held, then a split or merge if due.
 
         With `drum` (the five numbers vehicle_model.winch.Drum.kernel_terms gives), l-ddot comes from
-        the drum turned by the tension and its motor instead (docs/physics.md, section 9).
+        the drum turned by the tension and its motor instead (docs/physics.md, section 9). `track`: the
+        moving base's anchor_track(s.time, dt), when the caller has it.
         """
         if not s.reeling:
             raise ValueError("ReelingTether.step needs a reeling state (see ReelingTether.start)")
@@ -236,7 +243,8 @@ class ReelingTether:
         args = (s.flat, float(dt), float(thrust), moment, m.wind_at(s.time + 0.5 * dt), *m._constants,
                 float(reel_acceleration), self.reel.linear_density, self.span_base(n), self._drag_per_length,
                 _NO_DRUM if drum is None else drum)
-        track = m.anchor_track(s.time, float(dt))  # the drum on a moving base (base_motion)
+        if track is None:
+            track = m.anchor_track(s.time, float(dt))  # the drum on a moving base (base_motion)
         out = np.empty_like(s.flat)
         if track is None:
             status, index = dynamics.rk4_step_reeling(*args, out)

@@ -179,8 +179,10 @@ def step(tether: ReelingTether, drum: DrumParams, command: WinchCommand, s: Stat
     """
     density, L = tether.reel.linear_density, tether.reel.link_length
     deployed = tether.deployed_length(s)
+    track = tether.anchor_track(s, dt)  # a moving base's anchor, at s.time first: read once for both
     idle = drum.kernel_terms(density, s.links, L, 0.0)
-    tension = tether.tension(s, thrust, moment, drum=idle)  # a load cell reads before the motor acts
+    anchor = None if track is None else track[0]
+    tension = tether.tension(s, thrust, moment, drum=idle, anchor=anchor)  # read before the motor acts
     decision = control(drum, command, density, deployed, s.reel_rate, tension)
     terms = drum.kernel_terms(density, s.links, L, decision.torque)
-    return tether.step(s, dt, thrust, moment, drum=terms), decision, tension
+    return tether.step(s, dt, thrust, moment, drum=terms, track=track), decision, tension

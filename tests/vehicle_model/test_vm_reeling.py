@@ -340,3 +340,32 @@ def test_landed_start_then_take_off_paying_out_in_constant_tension() -> None:
     assert s.links > links0 + 4  # paid out through splits
     assert late.mean() == pytest.approx(2.0, abs=0.3) and late.min() > 0.3
     assert distance - 0.01 < winch.deployed_length(s) < distance + 0.3  # taut: a catenary's sag only
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_a_cut_of_the_tether_is_the_tether_built_with_those_links(moving: bool) -> None:
+    """TetherParams.with_links (a cut made without checking the unchanged fields again) gives the same
+    parameters as building the tether anew with those links, and refuses a bad length or mass."""
+    import dataclasses
+
+    from vehicle_model.base_motion import Truck
+
+    base = Truck(speed=5.0, max_acceleration=1.0, max_jerk=0.8, heading=0.7, start_time=1.0,
+                 start=np.array([1.0, 2.0, -0.5])) if moving else None
+    tether = TetherParams(links=3, stiffness=K, damping=C, anchor=None if moving else np.zeros(3), base=base)
+    masses, lengths = np.array([0.1, 0.2, 0.05]), np.array([0.4, 0.4, 0.23])
+    cut = tether.with_links(masses, lengths)
+    rebuilt = dataclasses.replace(tether, links=3, node_mass=masses, link_length=lengths)
+    for f in dataclasses.fields(TetherParams):
+        a, b = getattr(cut, f.name), getattr(rebuilt, f.name)
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b)
+        else:
+            assert a == b, f.name
+    assert cut.node_mass is not masses and cut.links == 3 and tether.links == 3
+    with pytest.raises(ValueError, match=r"link_length\[1\]"):
+        tether.with_links(masses, np.array([0.4, 0.0, 0.2]))
+    with pytest.raises(ValueError, match="node_mass"):
+        tether.with_links(masses[:2], lengths)
+    with pytest.raises(ValueError, match="at least one link"):
+        tether.with_links([], [])
