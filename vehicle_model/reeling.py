@@ -234,7 +234,7 @@ class ReelingTether:
             raise ValueError("ReelingTether.step needs a reeling state (see ReelingTether.start)")
         moment = np.zeros(3) if moment is None else np.asarray(moment, dtype=float)
         if not (math.isfinite(thrust) and math.isfinite(dt) and dt > 0.0 and moment.shape == (3,)
-                and bool(np.all(np.isfinite(moment))) and math.isfinite(reel_acceleration)):
+                and math.isfinite(moment[0] + moment[1] + moment[2]) and math.isfinite(reel_acceleration)):
             raise ValueError(f"step needs a finite dt > 0, thrust, 3-vector moment and reel acceleration; "
                              f"got dt={dt!r}, thrust={thrust!r}, moment={moment!r}, "
                              f"reel_acceleration={reel_acceleration!r}")

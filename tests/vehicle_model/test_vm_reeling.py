@@ -293,6 +293,9 @@ def test_bad_input_is_refused_with_the_reason() -> None:
     s, thrust = _swinging(winch, 2, 0.3, 0.0)
     with pytest.raises(ValueError, match="reel acceleration"):
         winch.step(s, 1e-3, thrust, reel_acceleration=float("inf"))
+    for bad in ([0.0, float("nan"), 0.0], [float("inf"), 0.0, 0.0], [0.0, 0.0, -float("inf")]):
+        with pytest.raises(ValueError, match="3-vector moment"):
+            winch.step(s, 1e-3, thrust, np.array(bad))
     with pytest.raises(ValueError, match="last link"):
         winch.start(State([0, 0, -1], [0, 0, 0], np.eye(3), [0, 0, 0], [[0, 0, 1.0]], [[0, 0, 0.0]]), 5.0)
     with pytest.raises(ValueError, match=r"ReelingTether\.step"):
