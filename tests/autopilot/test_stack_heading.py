@@ -69,8 +69,8 @@ def test_heading_estimate_is_right_and_held_far_from_the_default_home(tmp_path, 
         # A wrong declination would be off by its whole error (4 deg at Lisbon, 14 at Reykjavik) all the
         # time: the median shows it. A steep field (Reykjavik: 75 deg) turns a tilt error into a heading
         # error 3.8 times larger; before the start-up gyro calibration an unlearned bias gave a median
-        # of 3.1 deg there (a CI run) and a worst of 5.1; with it, medians of 0.02 - 0.26 and worsts
-        # up to 0.42 deg in nine runs.
+        # of 3.1 deg there (a CI run) and a worst of 5.1; with it, medians of 0.05 - 0.26 there and a
+        # worst of 0.42 deg (three runs).
         assert typical < 1.0
         assert worst < 3.0
     finally:
