@@ -37,12 +37,13 @@ def test_a_block_is_consecutive_and_skips_a_held_port(monkeypatch):
 
 
 def test_without_room_below_the_range_the_kernel_chooses(monkeypatch, tmp_path):
+    real_start = ports._ephemeral_start()
     narrow = tmp_path / "ip_local_port_range"
     narrow.write_text("10000\t65000\n")
     monkeypatch.setattr(ports, "EPHEMERAL_RANGE", narrow)
     assert ports._ephemeral_start() == 10000
     port = ports.free_port(socket.SOCK_STREAM)
-    assert 1024 <= port < 65536
+    assert port >= real_start  # bound to 0: the kernel's own range
     missing = tmp_path / "none"
     monkeypatch.setattr(ports, "EPHEMERAL_RANGE", missing)
     assert ports._ephemeral_start() == ports.IANA_EPHEMERAL_START

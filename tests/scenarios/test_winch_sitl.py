@@ -102,10 +102,12 @@ max_acceleration = 1.0
 max_jerk = 1.0
 start_time = 16.0  # after the take-off (done at 12.9 s) and the join: as the follow step starts
 
-[sensors.gps]  # the follow is measured, not the navigation: no wandering GNSS error (by default 0.3 m
-horizontal_wander_m = 0.0  # a horizontal axis and 0.5 m vertical, RMS: together ~1 m of truth error
-vertical_wander_m = 0.0    # standing still, half the criterion's metre in a run)
-vertical_noise_m = 0.05    # the local origin's altitude is one fix: its noise offsets the whole flight
+# The follow is measured, not the navigation: no wandering GNSS error (by default 0.3 m a horizontal
+# axis and 0.5 m vertical, RMS; with it the vehicle stood 0.9 m from its target before the truck moved)
+[sensors.gps]
+horizontal_wander_m = 0.0
+vertical_wander_m = 0.0
+vertical_noise_m = 0.05  # the local origin's altitude is one fix: its noise offsets the whole flight
 
 [initial]
 state = "landed"
