@@ -410,14 +410,12 @@ class VehicleRun:
                     self._keep(json_text.decode(truth_json))
 
     def _unregister(self) -> None:
-        if self.selector is None:
+        if self.selector is None or self.hold.sock is None:
             return
-        for sock in (self.hold.sock,):
-            if sock is not None:
-                try:
-                    self.selector.unregister(sock)
-                except (KeyError, ValueError):
-                    pass
+        try:
+            self.selector.unregister(self.hold.sock)  # the one socket registered (see start)
+        except (KeyError, ValueError):
+            pass
 
     def _keep(self, sample: dict) -> None:
         """One truth sample from the hold link (a held frame's, or one of the frames that ran through)."""
