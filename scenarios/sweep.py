@@ -14,6 +14,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -200,6 +201,18 @@ def _spawned_worker_init() -> None:
     warm_up()
 
 
+def _figure_worker_init() -> None:
+    """A figure worker starts no processes: SIGTERM keeps its default, so a pool can always end it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _can_fork() -> bool:
+    """Fork only a process with no other thread: a thread holding a lock at the fork leaves the child
+    waiting for it forever, and its pool waiting for the child (a figures pool hung so once in the
+    tests, whose process had Dask's offload thread). `tethersim sweep` has none; a notebook has."""
+    return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+
+
 def _local(jobs: list[Job], workers: int) -> Iterable[dict[str, Any]]:
     if workers == 1:
         for job in jobs:
@@ -208,7 +221,7 @@ def _local(jobs: list[Job], workers: int) -> Iterable[dict[str, Any]]:
     # Workers live for the whole sweep and start warm: forked ones inherit the kernels this process
     # loads once here (instead of each loading them itself, competing for the same cores); spawned
     # ones load them in their initializer, before their first run.
-    fork = "fork" in multiprocessing.get_all_start_methods()
+    fork = _can_fork()
     if fork:
         warm_up()
     pool = multiprocessing.get_context("fork" if fork else "spawn").Pool(
@@ -239,7 +252,7 @@ def _figures_in_parallel(parameters: list[str], rows: list[dict], metrics: list[
     """sweep_figures, one metric per task on forked processes (a few seconds of matplotlib that would
     otherwise run alone after the last run); the same files, in the same order."""
     context = multiprocessing.get_context("fork")
-    with context.Pool(processes=min(workers, max(1, len(metrics))), initializer=_worker_init) as pool:
+    with context.Pool(processes=min(workers, max(1, len(metrics))), initializer=_figure_worker_init) as pool:
         per_metric = pool.map(_one_figure, [(parameters, rows, metric, out) for metric in metrics])
     return [path for paths in per_metric for path in paths]
 
@@ -326,7 +339,7 @@ def run_sweep(
 
         metrics = [*judge.criterion_names(scenario.criteria), *PLOTTED_METRICS]
         ordered = sorted(outcome.rows, key=lambda r: r["run"])
-        if workers > 1 and not dask_address and "fork" in multiprocessing.get_all_start_methods():
+        if workers > 1 and not dask_address and _can_fork():
             outcome.figures = _figures_in_parallel(parameters, ordered, metrics, out, workers)
         else:
             outcome.figures = figures.sweep_figures(parameters, ordered, metrics, out)

@@ -8,6 +8,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -161,18 +162,53 @@ def _volatile_free(rows: list[dict]) -> list[dict]:
                   key=lambda r: int(r["run"]))
 
 
+FORKED_SWEEP = """
+import json, sys
+from pathlib import Path
+from scenarios import Scenario, sweep
+
+forked = []
+can_fork = sweep._can_fork
+sweep._can_fork = lambda: forked.append(can_fork()) or forked[-1]
+out = sweep.run_sweep(Scenario.from_dict(json.loads(sys.argv[1])), sweep.parse_settings([sys.argv[2]]),
+                      Path(sys.argv[3]), workers=2, progress=False)
+print(json.dumps({"forked": forked, "figures": [str(p) for p in out.figures]}))
+"""
+
+
 def test_warm_workers_give_the_rows_and_figures_of_a_serial_sweep(tmp_path: Path) -> None:
     """Workers forked after the warm-up (kernels loaded in the parent) compute what one process does,
-    and the figures drawn on forked processes are the serial sweep's files, byte for byte."""
+    and the figures drawn on forked processes are the serial sweep's files, byte for byte. The forked
+    sweep runs in a fresh process, as `tethersim sweep` does: this one has other threads (Dask's), and
+    a process with threads is not forked (`_can_fork`)."""
     scenario = Scenario.from_dict(SHORT_HOVER)
-    grid = parse_settings(["tether.stiffness=0,0.1,0.2"])
-    serial_out = run_sweep(scenario, grid, tmp_path / "serial", workers=1, progress=False)
-    pool_out = run_sweep(scenario, grid, tmp_path / "pool", workers=2, progress=False)
+    setting = "tether.stiffness=0,0.1,0.2"
+    serial_out = run_sweep(scenario, parse_settings([setting]), tmp_path / "serial", workers=1,
+                           progress=False)
+    argv = [sys.executable, "-c", FORKED_SWEEP, json.dumps(SHORT_HOVER), setting, str(tmp_path / "pool")]
+    done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    child = json.loads(done.stdout.strip().splitlines()[-1])
+    assert child["forked"] == [True, True]  # the runs' pool and the figures' pool
+    pool_figures = [Path(p) for p in child["figures"]]
     serial, pool = _rows(tmp_path / "serial" / "results.csv"), _rows(tmp_path / "pool" / "results.csv")
     assert len(serial) == 3 and _volatile_free(pool) == _volatile_free(serial)
-    assert [p.name for p in pool_out.figures] == [p.name for p in serial_out.figures]
+    assert [p.name for p in pool_figures] == [p.name for p in serial_out.figures]
     assert serial_out.figures and all(
-        a.read_bytes() == b.read_bytes() for a, b in zip(serial_out.figures, pool_out.figures, strict=True))
+        a.read_bytes() == b.read_bytes() for a, b in zip(serial_out.figures, pool_figures, strict=True))
+
+
+def test_a_process_with_another_thread_is_not_forked() -> None:
+    from scenarios import sweep
+
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait, daemon=True)
+    other.start()
+    try:
+        assert not sweep._can_fork()
+    finally:
+        stop.set()
+        other.join()
 
 
 WARM_UP_CHECK = """
