@@ -1,10 +1,17 @@
 """Compile (or load) every physics kernel the server steps with: `python -m sitl.warm_kernels`.
 
-On a fresh install numba's cache is empty and the kernels take about a minute of each of two cores to
+On a fresh install numba's cache is empty and the kernels take about 20 s of each of two cores to
 compile. `make test` runs this once before the parallel pass: otherwise the two pytest workers
 and the servers their tests start each compile the same kernels at the same time, and a start-up that
-waits for a server can run out of time. Each family: the fixed anchor (step and frame step), the
-winch's reeling tether, and both on a moving base.
+waits for a server can run out of time.
+
+The two processes share the work without overlap. A moving base's run also steps the fixed-anchor
+kernels (its landed start settles with the base held where it is at t = 0), so warming each base
+family through a run's own start compiled the fixed anchor's step and the reeling step in both
+processes at once: 33 s of wall and 52 s of CPU, against 22 s and 42 s now (measured alternately).
+Here one process takes the fixed anchor's kernels (step, frame step, the truth's forces) and the
+moving base's step, the other the reeling tether's on either base; each moving-base kernel is called
+from a state that needs no settling.
 """
 
 from __future__ import annotations
@@ -15,30 +22,48 @@ import time
 import numpy as np
 
 from sitl import config, ground_winch, world
+from vehicle_model import initial
 from vehicle_model.model import load_kernels
 
+DT = 1e-3
 
-def _warm(base: str) -> None:
-    """One base's kernels: without the winch, then with it (whose landed start settles on a fixed base)."""
-    if base == "fixed":
-        load_kernels()
-    for winch in (False, True):
-        cfg = config.from_dict({"base": {"kind": base}, "winch": {"enabled": winch}})
-        model = world.build_model(cfg)
-        if winch:
-            drum = ground_winch.GroundWinch(cfg, model)
-            drum.warm_up(drum.initial_state(cfg, 1e-3), 1e-3)
-        else:
-            state = model.step(world.initial_state(model, cfg), 1e-3, 25.0, np.zeros(3))
-            if base == "fixed":  # what every truth sample calls: one kernel for every base
-                model.tether_observables(state, 25.0, np.zeros(3))
+
+def warm_fixed_anchor() -> None:
+    """A fixed anchor's step and frame step, the one kernel every truth sample calls, and a moving
+    base's frame (from its laid-out start: a run's own start would settle on the fixed anchor first),
+    whose loop steps the rotors' kernels from Python."""
+    load_kernels()
+    cfg = config.from_dict({})
+    model = world.build_model(cfg)
+    state = model.step(world.initial_state(model, cfg), DT, 25.0, np.zeros(3))
+    model.tether_observables(state, 25.0, np.zeros(3))
+    ship = config.from_dict({"base": {"kind": "ship"}})
+    model = world.build_model(ship)
+    landed = initial.landed(model, (ship.start.north_m, ship.start.east_m))
+    model.step_frame(landed, DT, 1, world.build_rotors(ship), np.zeros(4))  # the rotors stepped in Python
+
+
+def warm_reeling() -> None:
+    """The reeling tether's step on a fixed anchor (every winch run settles with it), then on a moving
+    base (stepped once from its laid-out start)."""
+    fixed_winch = config.from_dict({"winch": {"enabled": True}})
+    drum = ground_winch.GroundWinch(fixed_winch, world.build_model(fixed_winch))
+    drum.warm_up(drum.initial_state(fixed_winch, DT), DT)
+    ship_winch = config.from_dict({"base": {"kind": "ship"}, "winch": {"enabled": True}})
+    drum = ground_winch.GroundWinch(ship_winch, world.build_model(ship_winch))
+    start = ship_winch.start
+    drum.warm_up(drum.tether.landed(drum.settings.initial_length, (start.north_m, start.east_m)), DT)
+
+
+def _warm(family: str) -> None:
+    (warm_fixed_anchor if family == "fixed anchor" else warm_reeling)()
 
 
 def main() -> None:
-    """The fixed and the moving base on two processes: each compiles kernels of its own (about 1 min each)."""
+    """The two shares on two processes."""
     start = time.perf_counter()
     with multiprocessing.get_context("fork").Pool(2) as pool:
-        pool.map(_warm, ("fixed", "ship"))
+        pool.map(_warm, ("fixed anchor", "reeling"))
     print(f"physics kernels ready in {time.perf_counter() - start:.1f} s")
 
 
