@@ -39,6 +39,10 @@ except ModuleNotFoundError as exc:  # the optional extra is missing
                      f"({exc})") from None
 
 log = logging.getLogger("sitl.telemetry.dashboard")
+SEND_TIMEOUT_S = 1.0  # a page that takes no frame for this long is closed (it reconnects)
+# aiohttp pings every HEARTBEAT_S without traffic from the page and closes it when no pong comes within
+# half of that: 10 s (5 s for the pong) once closed a live page on a loaded 2-core machine.
+HEARTBEAT_S = 20.0
 
 STATIC_DIR = Path(__file__).with_name("dashboard_static")
 WINDOW_S = 60.0
@@ -130,6 +134,7 @@ class Dashboard:
         self.history: dict[str, deque[dict]] = {}
         self.latest: dict[str, dict] = {}
         self.clients: dict[web.WebSocketResponse, str | None] = {}
+        self._closing: set[asyncio.Future] = set()  # closes of stalled pages under way
 
     def tick(self, now: float) -> None:
         for vehicle in self.store.vehicles():
@@ -154,9 +159,17 @@ class Dashboard:
             message = {"type": "frame", "frame": frame} if frame else \
                 {"type": "waiting", "vehicles": self.store.vehicles(), "vehicle": vehicle}
             try:
-                await asyncio.wait_for(ws.send_str(json.dumps(message)), timeout=1.0)
-            except (ConnectionError, asyncio.TimeoutError, RuntimeError):
-                self.clients.pop(ws, None)  # a stalled or closed page; it reconnects by itself
+                await asyncio.wait_for(ws.send_str(json.dumps(message)), timeout=SEND_TIMEOUT_S)
+            except (ConnectionError, asyncio.TimeoutError, RuntimeError) as exc:
+                # A page that took no frame for a second is closed, not just left out: it then
+                # reconnects by itself and starts again from the history (left out, it stayed open
+                # and showed "no data" for good).
+                self.clients.pop(ws, None)
+                if not ws.closed:
+                    log.warning("page not taking frames (%s); closing it, it will reconnect",
+                                type(exc).__name__)
+                    self._closing.add(asyncio.ensure_future(ws.close()))
+        self._closing = {task for task in self._closing if not task.done()}
 
     async def run_ticker(self) -> None:
         period = 1.0 / self.rate_hz
@@ -173,7 +186,7 @@ class Dashboard:
 
     # ------------------------------------------------------------------ HTTP
     async def websocket(self, request: web.Request) -> web.WebSocketResponse:
-        ws = web.WebSocketResponse(heartbeat=10.0)
+        ws = web.WebSocketResponse(heartbeat=HEARTBEAT_S)
         await ws.prepare(request)
         requested = request.query.get("vehicle") or None
         vehicle = self.vehicle_for(requested)
@@ -192,6 +205,8 @@ class Dashboard:
                                                       "window_s": WINDOW_S, "rate_hz": self.rate_hz,
                                                       "frames": frames}))
         self.clients.pop(ws, None)
+        log.info("page disconnected (close code %s%s)", ws.close_code,
+                 f", {ws.exception()!r}" if ws.exception() else "")
         return ws
 
     async def frame(self, request: web.Request) -> web.Response:

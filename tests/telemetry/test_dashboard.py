@@ -95,7 +95,7 @@ def page(live, browser_context):
     page.close()
 
 
-def test_dashboard_shows_live_changing_data(page):
+def test_dashboard_shows_live_changing_data(page, live):
     page.wait_for_function("""() => window.tethersimDashboard.frames > 5
         && document.getElementById('mode').textContent === 'AUTO.LOITER'
         && document.getElementById('view3d').data !== undefined""", timeout=45_000)
@@ -108,7 +108,8 @@ def test_dashboard_shows_live_changing_data(page):
     assert first["sim-time"] != second["sim-time"] and float(second["sim-time"]) > float(first["sim-time"])
     assert first["altitude"] != second["altitude"]  # the fake vehicle bobs between 1.5 and 2.5 m
     assert 1.4 < float(second["altitude"]) < 2.6
-    assert second["connection"] == "live" and second["armed"] in ("ARMED", "disarmed")
+    assert second["connection"] == "live", live["dashboard"].output()[-3000:]  # why the page left, if it did
+    assert second["armed"] in ("ARMED", "disarmed")
     assert float(second["rtf"]) == pytest.approx(1.0)
     # The time series moves on at the frame rate (once its 60 s window is full it holds a steady count).
     assert second["points"] >= first["points"] >= 5 and second["newest"] > first["newest"]
