@@ -41,7 +41,7 @@ except ModuleNotFoundError as exc:  # the optional extra is missing
 log = logging.getLogger("sitl.telemetry.dashboard")
 SEND_TIMEOUT_S = 1.0  # a page that takes no frame for this long is closed (it reconnects)
 # aiohttp pings every HEARTBEAT_S without traffic from the page and closes it when no pong comes within
-# half of that: 10 s (5 s for the pong) once closed a live page on a loaded 2-core machine.
+# half of that. 10 s (5 s for the pong) is the likely cause of a live page closed on a loaded 2-core host.
 HEARTBEAT_S = 20.0
 
 STATIC_DIR = Path(__file__).with_name("dashboard_static")
