@@ -10,7 +10,7 @@ kernels (its landed start settles with the base held where it is at t = 0), so w
 family through a run's own start compiled the fixed anchor's step and the reeling step in both
 processes at once: 33 s of wall and 52 s of CPU, against 22 s and 42 s now (measured alternately).
 Here one process takes the fixed anchor's kernels (step, frame step, the truth's forces) and the
-moving base's step, the other the reeling tether's on either base; each moving-base kernel is called
+moving base's frame, the other the reeling tether's on either base; each moving-base kernel is called
 from a state that needs no settling.
 """
 

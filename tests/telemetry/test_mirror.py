@@ -30,7 +30,7 @@ from telemetry_procs import (
 pytestmark = pytest.mark.integration
 
 VEHICLE = FAKE_VEHICLE
-MEASURE_S = 3.0
+MEASURE_S = 4.0
 ENVELOPE = {"schema", "receive_time", "source_system", "source_component"}
 
 
@@ -67,10 +67,11 @@ def test_truth_and_mirrored_mavlink_arrive_at_their_rates_with_valid_payloads(st
     for name, promised in STREAM_RATES.items():
         arrivals = samples.get(f"tethersim/{VEHICLE}/mavlink/{name}", [])
         assert arrivals, f"{name} was not mirrored"
-        if promised >= 2.0:
-            assert rate_hz(arrivals) == pytest.approx(promised, rel=0.25), name
-        else:  # 1 Hz: count over the window instead of dividing by a 3-interval span
-            assert MEASURE_S * promised - 1.5 <= len(arrivals) <= MEASURE_S * promised + 1.5, name
+        # Counted over the window, not divided by the first-to-last span: a vehicle that stalls catches
+        # up in a burst (as the stand-in's schedule does), which a span of six 2 Hz messages reads as
+        # 3.5 Hz on a loaded machine; a mirror that drops or repeats messages still fails the count.
+        expected = MEASURE_S * promised
+        assert abs(len(arrivals) - expected) <= max(1.5, 0.25 * expected), (name, len(arrivals), expected)
         fieldnames = set(mavlink.mavlink_map[getattr(mavlink, f"MAVLINK_MSG_ID_{name}")].fieldnames)
         specific = SCHEMAS / f"mavlink_{name}.json"
         schema = load_schema(specific.name) if specific.exists() else None
