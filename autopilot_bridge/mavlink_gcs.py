@@ -172,6 +172,23 @@ class LinkState:
     next_due_us: int = -1  # the earliest stream deadline: most sensor ticks stop at this comparison
 
 
+def next_send_us(next_us: int, interval_us: int, now_us: int) -> int | None:
+    """When a stream due at `next_us` sends next if it sends at `now_us`; None if it is not due yet.
+
+    As PX4's `MavlinkStream::update` (src/modules/mavlink/mavlink_stream.cpp): a send less than half an
+    interval late keeps the cadence (next = due + interval), so a 100 Hz stream on 250 Hz sensor
+    frames averages 100 Hz, not the 83 Hz of next = now + interval (12 ms between sends); a longer gap
+    restarts it from now rather than catching up in a burst. A first send, or a clock that went back
+    (a restarted simulator), starts it from now.
+    """
+    if next_us < 0 or now_us < next_us - 10 * interval_us:
+        return now_us + interval_us
+    if now_us < next_us:
+        return None
+    late = now_us - next_us
+    return next_us + interval_us if 2 * late < interval_us else now_us + interval_us
+
+
 def _streams(rates: dict[str, float]) -> dict[str, Stream]:
     out = {}
     for name, hz in rates.items():
@@ -259,12 +276,9 @@ class MavlinkGcs:
             for name, stream in ls.streams.items():
                 if stream.interval_us <= 0:
                     continue
-                if (
-                    stream.next_us < 0
-                    or now_us >= stream.next_us
-                    or now_us < stream.next_us - 10 * stream.interval_us
-                ):
-                    stream.next_us = now_us + stream.interval_us
+                following = next_send_us(stream.next_us, stream.interval_us, now_us)
+                if following is not None:
+                    stream.next_us = following
                     self._send_stream(ls, name)
                 earliest = stream.next_us if earliest < 0 else min(earliest, stream.next_us)
             ls.next_due_us = earliest
