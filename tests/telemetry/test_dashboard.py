@@ -17,7 +17,9 @@ from pathlib import Path
 import pytest
 from telemetry_procs import FAKE_VEHICLE, ROOT, TETHERSIM, wait_for
 
-pytestmark = pytest.mark.integration
+# Alone, as the fleet page's test: beside the other worker's stacks on a slow host, Chromium was starved
+# (a screenshot of the page timed out at 30 s; once its socket closed, see docs/telemetry.md).
+pytestmark = [pytest.mark.integration, pytest.mark.serial]
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
