@@ -8,7 +8,7 @@ waits for a server can run out of time.
 The two processes share the work without overlap. A moving base's run also steps the fixed-anchor
 kernels (its landed start settles with the base held where it is at t = 0), so warming each base
 family through a run's own start compiled the fixed anchor's step and the reeling step in both
-processes at once: 33 s of wall and 52 s of CPU, against 22 s and 42 s now (measured alternately).
+processes at once: 33 s of wall and 52 s of CPU, against 22 s and about 32 s now (alternately).
 Here one process takes the fixed anchor's kernels (step, frame step, the truth's forces) and the
 moving base's frame, the other the reeling tether's on either base; each moving-base kernel is called
 from a state that needs no settling.
