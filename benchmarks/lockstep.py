@@ -30,14 +30,11 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+from scenarios.ports import free_port  # noqa: E402  (children bind it: below the ephemeral range)
+
 FLOOR = 10.0
 CASES = {"paper (n = 2)": ["--preset", "paper"], "field (n = 20)": ["--preset", "field"]}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_server(extra: list[str], zenoh: bool, summary: Path, priority: int) -> tuple[subprocess.Popen, int]:
@@ -137,7 +134,6 @@ def fly(sock: socket.socket, seconds: float) -> dict:
 
 def server_frame_cost(preset: str, frames: int = 250, repeats: int = 12) -> float:
     """The server's frame alone (physics, sensors, encoding, truth snapshot), socket replaced by a no-op."""
-    sys.path.insert(0, str(REPO))
     from sitl import config as config_module
     from sitl.server import LOCKSTEP, SimulationServer
 

@@ -29,14 +29,11 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+from scenarios.ports import free_port  # noqa: E402  (children bind it: below the ephemeral range)
+
 P99_FLOOR_MS = 1.0
 DRIFT_FLOOR_MS = 5.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def main() -> int:

@@ -23,7 +23,6 @@ import argparse
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -35,6 +34,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from scenarios.ports import free_port  # noqa: E402
 from sitl.config import ZenohConfig  # noqa: E402
 from sitl.zenoh_link import TruthChannel, open_session  # noqa: E402
 
@@ -43,12 +43,6 @@ KEY = f"tethersim/{VEHICLE}/truth/state"
 FLOOR_FRACTION = 0.99  # of --rate received (issue 13: every sensor frame, 250 Hz)
 FLOOR_P99_MS = 2.0
 ATTACHED = ["tethersim dashboard", "tethersim telemetry echo", "tethersim telemetry hz"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def truth_args(links: int | None = None) -> tuple:
