@@ -213,24 +213,15 @@ def test_a_process_with_another_thread_is_not_forked() -> None:
 
 WARM_UP_CHECK = """
 import json, sys
+sys.path.insert(0, "tests")
+from kernel_signatures import added_by
 from scenarios import Scenario
 from scenarios.runner import run
 from scenarios.sweep import warm_up
-from vehicle_model import dynamics, forces, joints, rotors
-
-def loaded():
-    out = {}
-    for module in (dynamics, forces, joints, rotors):
-        for name, obj in vars(module).items():
-            if hasattr(obj, "signatures") and hasattr(obj, "py_func"):
-                out[f"{module.__name__}.{name}"] = [str(s) for s in obj.signatures]
-    return out
 
 warm_up()
-before = loaded()
-run(Scenario.from_dict(json.loads(sys.argv[1])), sys.argv[2], progress=False, plots=False)
-after = loaded()
-print(json.dumps({k: v for k, v in after.items() if v != before.get(k)}))
+scenario = Scenario.from_dict(json.loads(sys.argv[1]))
+print(json.dumps(added_by(lambda: run(scenario, sys.argv[2], progress=False, plots=False))))
 """
 
 

@@ -17,40 +17,33 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 CHECK = """
-import json
+import json, sys
 import numpy as np
+sys.path.insert(0, "tests")
+from kernel_signatures import added_by
 from sitl import config, ground_winch, warm_kernels, world
-from vehicle_model import dynamics, forces, joints, rotors
 
-def loaded():
-    out = {}
-    for module in (dynamics, forces, joints, rotors):
-        for name, obj in vars(module).items():
-            if hasattr(obj, "signatures") and hasattr(obj, "py_func"):
-                out[f"{module.__name__}.{name}"] = sorted(str(s) for s in obj.signatures)
-    return out
+def every_family():
+    for base in ("fixed", "ship"):
+        for winch in (False, True):
+            cfg = config.from_dict({"base": {"kind": base}, "winch": {"enabled": winch}})
+            model = world.build_model(cfg)
+            props = world.build_rotors(cfg)
+            if winch:  # as the server starts a winch run: its own landed start, the drum stepping the tether
+                drum = ground_winch.GroundWinch(cfg, model)
+                s = drum.initial_state(cfg, 1e-3)
+                for _ in range(3):
+                    s, thrust, moment = model.step_frame(s, 1e-3, 4, props, np.full(4, 0.3), drum.step)
+                drum.model_of(s).tether_observables(s, thrust, moment)  # the truth's cut model
+            else:
+                s = world.initial_state(model, cfg)
+                for _ in range(3):
+                    s, thrust, moment = model.step_frame(s, 1e-3, 4, props, np.full(4, 0.3))
+                model.tether_observables(s, thrust, moment)
 
 warm_kernels.warm_fixed_anchor()
 warm_kernels.warm_reeling()
-before = loaded()
-for base in ("fixed", "ship"):
-    for winch in (False, True):
-        cfg = config.from_dict({"base": {"kind": base}, "winch": {"enabled": winch}})
-        model = world.build_model(cfg)
-        props = world.build_rotors(cfg)
-        if winch:  # as the server starts a winch run: its own landed start, the drum stepping the tether
-            drum = ground_winch.GroundWinch(cfg, model)
-            s = drum.initial_state(cfg, 1e-3)
-            for _ in range(3):
-                s, thrust, moment = model.step_frame(s, 1e-3, 4, props, np.full(4, 0.3), drum.step)
-            drum.model_of(s).tether_observables(s, thrust, moment)  # the truth's cut model
-        else:
-            s = world.initial_state(model, cfg)
-            for _ in range(3):
-                s, thrust, moment = model.step_frame(s, 1e-3, 4, props, np.full(4, 0.3))
-            model.tether_observables(s, thrust, moment)
-after = loaded()
-print(json.dumps({k: v for k, v in after.items() if v != before.get(k)}))
+print(json.dumps(added_by(every_family)))
 """
 
 
