@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import multiprocessing
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -55,15 +56,15 @@ def warm_reeling() -> None:
     drum.warm_up(drum.tether.landed(drum.settings.initial_length, (start.north_m, start.east_m)), DT)
 
 
-def _warm(family: str) -> None:
-    (warm_fixed_anchor if family == "fixed anchor" else warm_reeling)()
+def _run(share: Callable[[], None]) -> None:
+    share()
 
 
 def main() -> None:
     """The two shares on two processes."""
     start = time.perf_counter()
     with multiprocessing.get_context("fork").Pool(2) as pool:
-        pool.map(_warm, ("fixed anchor", "reeling"))
+        pool.map(_run, (warm_fixed_anchor, warm_reeling))
     print(f"physics kernels ready in {time.perf_counter() - start:.1f} s")
 
 
