@@ -24,7 +24,9 @@ from telemetry_procs import ROOT, TETHERSIM
 pytestmark = pytest.mark.integration
 
 LOCK = "/tmp/tethersim-default-ports.lock"
-FOXGLOVE_PORT = 8765
+# The TCP ports `tethersim up` listens on by default (here without the dashboard): the physics server,
+# the Zenoh endpoint the server, mirror and Foxglove bridge meet on, and the Foxglove server.
+DEFAULT_TCP_PORTS = (4560, 7447, 8765)
 
 
 @contextmanager
@@ -32,7 +34,8 @@ def default_ports() -> Iterator[None]:
     with open(LOCK, "a") as handle:
         fcntl.flock(handle, fcntl.LOCK_EX)
         try:
-            _wait_until_nobody_serves(FOXGLOVE_PORT, 30.0)
+            for port in DEFAULT_TCP_PORTS:
+                _wait_until_nobody_serves(port, 30.0)
             yield
         finally:
             fcntl.flock(handle, fcntl.LOCK_UN)
@@ -40,7 +43,9 @@ def default_ports() -> Iterator[None]:
 
 def _wait_until_nobody_serves(port: int, timeout: float) -> None:
     """The lock's previous holder may have stopped `tethersim up` while a child of it still served the
-    port: a client would meet that stale server (channels advertised, no data) instead of ours."""
+    port: a client would meet that stale server (channels advertised, no data) instead of ours, and a
+    stale Zenoh endpoint or physics server would leave ours without truth (a run once saw the scene
+    advertised and no message of it in 30 s)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         try:
@@ -52,14 +57,10 @@ def _wait_until_nobody_serves(port: int, timeout: float) -> None:
 
 
 def test_readme_foxglove_live_and_recorded(tmp_path):
-    with default_ports():
-        up = subprocess.Popen(
-            [*TETHERSIM, "up", "--no-dashboard"],
-            cwd=ROOT,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )
+    log = tmp_path / "up.log"  # its output, read when it fails and after it stops
+    with default_ports(), open(log, "w") as output:
+        up = subprocess.Popen([*TETHERSIM, "up", "--no-dashboard"], cwd=ROOT, stdout=output,
+                              stderr=subprocess.STDOUT)
         try:
             client = FoxgloveClient("ws://127.0.0.1:8765", timeout=60.0)  # as the README says
             try:
@@ -67,7 +68,7 @@ def test_readme_foxglove_live_and_recorded(tmp_path):
                 assert scene is not None, "the tether is not advertised"
                 decode = protobuf_class(scene["schemaName"], scene["schema"]).FromString
                 received = client.messages(client.subscribe(scene["id"]), 3, 30.0)
-                assert len(received) >= 3
+                assert len(received) >= 3, log.read_text(errors="replace")[-3000:]
                 tether = next(e for e in decode(received[-1][1]).entities if e.id == "drone1/tether")
                 assert tether.frame_id == "world" and len(tether.lines[0].points) == 21
             finally:
@@ -83,7 +84,8 @@ def test_readme_foxglove_live_and_recorded(tmp_path):
             assert record.returncode == 0, record.stderr
         finally:
             up.send_signal(signal.SIGINT)
-            out, _ = up.communicate(timeout=30)
+            up.wait(timeout=30)
+    out = log.read_text(errors="replace")
     assert "Foxglove       : ws://127.0.0.1:8765" in out
     mcap = read_mcap(tmp_path / "run.mcap")
     assert mcap.schemas["/drone1/tether/scene"] == ("foxglove.SceneUpdate", "protobuf")
