@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import fcntl
 import json
 import math
 import re
@@ -22,6 +21,7 @@ import threading
 import time
 
 import pytest
+from default_ports import DefaultPorts
 from stack_procs import ROOT, MavlinkReader, free_port, free_port_block, mavutil
 
 from autopilot_bridge import geo
@@ -30,7 +30,6 @@ from sitl.zenoh_link import open_session
 
 pytestmark = pytest.mark.integration
 M = mavutil.mavlink
-DEFAULT_PORTS_LOCK = "/tmp/tethersim-default-ports.lock"
 
 
 class FleetGcs:
@@ -274,8 +273,7 @@ def test_two_vehicles_fly_at_once_from_one_ground_station_on_free_ports():
 def test_two_vehicles_on_the_real_default_ports():
     """The README's `tethersim up --vehicles 2`, as written: simulators on 4560 and 4561, both GCS links
     to 14550 (where pymavlink listens, as QGroundControl does), API links to 14540 and 14541."""
-    with open(DEFAULT_PORTS_LOCK, "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # another helper's default-port test waits for us, and we for it
+    with DefaultPorts():  # another default-port test waits for us, and we for it
         proc = up("--vehicles", "2", fast=False)
         gcs = FleetGcs("udpin:0.0.0.0:14550")
         collector = TruthCollector("tcp/127.0.0.1:7447")

@@ -4,12 +4,11 @@ it) and DroneKit against the ArduCopter personality on TCP 5760; the pymavlink a
 against the PX4 personality. A second pymavlink link watches the vehicle do each thing (mode,
 altitude, position, disarm): what the client printed is not taken as proof.
 
-The default ports are shared by every checkout on this machine, so the tests hold
-/tmp/tethersim-default-ports.lock while `tethersim up` runs."""
+The default ports are shared by every checkout on this machine, so the tests hold their lock
+(tests/default_ports.py) while `tethersim up` runs."""
 
 from __future__ import annotations
 
-import fcntl
 import math
 import os
 import re
@@ -22,13 +21,13 @@ from pathlib import Path
 
 import pexpect
 import pytest
+from default_ports import DefaultPorts
 from stack_procs import ROOT, TETHERSIM, Gcs, mavutil, stop_mavproxy, wait_tcp
 
 from autopilot_bridge import geo
 
 pytestmark = pytest.mark.integration
 M = mavutil.mavlink
-LOCK = "/tmp/tethersim-default-ports.lock"
 BIN = str(Path(sys.executable).parent)
 
 
@@ -46,8 +45,8 @@ class Up:
     """`tethersim up` as the README starts it, holding the default-ports lock; stop() is Ctrl-C."""
 
     def __init__(self, tmp: Path, *args: str) -> None:
-        self.lock = open(LOCK, "w")
-        fcntl.flock(self.lock, fcntl.LOCK_EX)
+        self.ports = DefaultPorts()
+        self.ports.acquire()
         self.log = open(tmp / "up.log", "wb")
         self.proc = subprocess.Popen(
             [*TETHERSIM, "up", *args], cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT
@@ -62,8 +61,7 @@ class Up:
                 self.proc.kill()
                 self.proc.wait(5)
         self.log.close()
-        fcntl.flock(self.lock, fcntl.LOCK_UN)
-        self.lock.close()
+        self.ports.release()
 
 
 def client_env() -> dict[str, str]:

@@ -1,13 +1,12 @@
 """MAVLink 2 signing against the real stack, with real pymavlink clients.
 
 The pymavlink recipe of docs/autopilot.md is executed as written (it listens on the default UDP
-14550, so the test holds /tmp/tethersim-default-ports.lock). Then: signed commands fly; unsigned
+14550, so the test holds the default ports' lock, tests/default_ports.py). Then: signed commands fly; unsigned
 ones, ones signed with another key and a replayed signed packet are ignored (no COMMAND_ACK) while
 the vehicle keeps flying; SETUP_SIGNING over the signed link replaces the key. "Ignored" is
 observed as no answer within a few seconds while the signed link keeps getting answers.
 """
 
-import fcntl
 import hashlib
 import math
 import os
@@ -17,13 +16,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from default_ports import DefaultPorts
 from stack_procs import ROOT, TETHERSIM, Stack, mavutil
 
 pytestmark = [pytest.mark.integration, pytest.mark.serial]  # timing of replays and key changes
 M = mavutil.mavlink
 KEY = hashlib.sha256(b"mypassphrase").digest()
 OTHER_KEY = hashlib.sha256(b"not the key").digest()
-LOCK = "/tmp/tethersim-default-ports.lock"
 
 
 def documented_recipe() -> str:
@@ -60,8 +59,8 @@ def mode_is(main, sub):
 
 @pytest.fixture
 def signed_stack(tmp_path):
-    lock = open(LOCK, "w")
-    fcntl.flock(lock, fcntl.LOCK_EX)
+    ports = DefaultPorts()
+    ports.acquire()
     (tmp_path / "tethersim.key").write_text(KEY.hex() + "\n")
     s = Stack(
         tmp_path,
@@ -70,7 +69,7 @@ def signed_stack(tmp_path):
     )
     yield s
     s.stop()
-    lock.close()
+    ports.release()
 
 
 def test_signed_flies_unsigned_wrong_key_and_replays_are_ignored(signed_stack, tmp_path, monkeypatch):
