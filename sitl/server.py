@@ -34,7 +34,7 @@ import numpy as np
 
 from mavlink_wire.spin_wait import SpinWait
 from sitl import config as config_module
-from sitl import faults, ground_winch, json_text, magnetic, sensors, truth, utc, world
+from sitl import faults, ground_winch, json_text, magnetic, sensors, truth, truth_status, utc, world
 from sitl.config import SimConfig
 from sitl.frame_hold import HoldPort
 from sitl.geodesy import Geodetic, LocalFrame
@@ -848,10 +848,15 @@ class SimulationServer:
         return json_text.encode(payload)  # strict JSON: a NaN would go out as null
 
     def _publish(self, truth_json: bytes) -> None:
+        """A truth sample out, and beside it the run status when due (sitl/truth_status.py)."""
         if self.truth_channel is None:
             return
+        name, time_s = self.config.vehicle_name, self.time_us * 1e-6
         try:
-            self.truth_channel.publish(truth_json)
+            self.truth_channel.publish(
+                truth_json, (self.phase, self.detail),
+                lambda rate: truth_status.status_payload(name, time_s, self._run_status(), rate),
+            )
         except Exception as exc:  # pragma: no cover - a Zenoh hiccup must not stop the physics
             log.warning("truth publish failed: %s", exc)
 

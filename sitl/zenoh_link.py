@@ -4,6 +4,7 @@ telemetry tools reuse `open_session` and the key helpers.
 
 Keys (see docs/telemetry.md):
     tethersim/<vehicle>/truth/state     JSON, the physics ground truth, >= 100 Hz of simulation time
+    tethersim/<vehicle>/truth/status    JSON, the server's run state, about 5 Hz of wall time
     tethersim/<vehicle>/truth/config    queryable: the running configuration as JSON
     tethersim/<vehicle>/command/fault   put or query with a JSON command (sitl.faults)
     tethersim/<vehicle>/command/wind    the same, "fault" defaults to "wind"
@@ -19,7 +20,10 @@ from pathlib import Path
 
 import zenoh
 
+from sitl import json_text
 from sitl.config import ZenohConfig
+from sitl.rates import RateMeter
+from sitl.truth_status import StatusSchedule
 
 log = logging.getLogger("sitl.zenoh_link")
 
@@ -61,7 +65,8 @@ def open_session(config: ZenohConfig) -> zenoh.Session:
 
 
 class TruthChannel:
-    """The publisher of truth/state and the queryable of truth/config."""
+    """The publishers of truth/state and truth/status (sitl/truth_status.py) and the queryable of
+    truth/config."""
 
     def __init__(self, session: zenoh.Session, vehicle: str, config_json: Callable[[], str]) -> None:
         self._publisher = session.declare_publisher(
@@ -69,12 +74,26 @@ class TruthChannel:
             encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.DROP,
         )
+        self._status_publisher = session.declare_publisher(
+            truth_key(vehicle, "status"),
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=zenoh.CongestionControl.DROP,
+        )
+        self._published = RateMeter(2.0)  # truth/state samples out, for truth/status's rate
+        self._schedule = StatusSchedule()
         self._config_json = config_json
         self._config_key = truth_key(vehicle, "config")
         self._queryable = session.declare_queryable(self._config_key, self._answer_config)
 
-    def publish(self, payload: bytes | str) -> None:
+    def publish(self, payload: bytes | str, state: object = None,
+                status: Callable[[float], dict] | None = None) -> None:
+        """A truth/state sample; beside it, when due, the truth/status `status(truth_rate_hz)` builds
+        (due by `truth_status.StatusSchedule`: a few times a second, and whenever `state` changed)."""
         self._publisher.put(payload)
+        now = time.monotonic()
+        self._published.add(now)
+        if status is not None and self._schedule.due(now, state):
+            self._status_publisher.put(json_text.encode(status(self._published.rate(now))))
 
     def _answer_config(self, query: zenoh.Query) -> None:
         try:
@@ -85,7 +104,7 @@ class TruthChannel:
             log.warning("could not answer a config query: %s", exc)
 
     def close(self) -> None:
-        for entity in (self._queryable, self._publisher):
+        for entity in (self._queryable, self._publisher, self._status_publisher):
             try:
                 entity.undeclare()
             except Exception:  # pragma: no cover - already closed with the session

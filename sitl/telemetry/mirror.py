@@ -5,7 +5,7 @@ It sits outside the autopilot on purpose: it talks to the vehicle only over MAVL
 counting as a ground station), so the same mirror works in front of real flight hardware on a radio
 or serial link. Each received message goes to
 `tethersim/<vehicle>/mavlink/<MESSAGE_NAME>`; `tethersim/<vehicle>/status` answers with the link's
-health and the physics server's pacing (heard from `truth/state`).
+health and the physics server's pacing (heard from `truth/status`, sitl/truth_status.py).
 
 It never gives up on the vehicle: a silent or restarted autopilot only makes the link read unhealthy
 until messages come back; the heartbeats keep going out all the while.
@@ -28,7 +28,7 @@ import zenoh
 from pymavlink import mavutil
 
 from sitl import json_text
-from sitl.rates import RateMeter, RateTable
+from sitl.rates import RateTable
 from sitl.telemetry.mavlink_json import mavlink_key, message_payload, status_key
 from sitl.telemetry.status import LINK_TIMEOUT_S, LinkCounters, TruthView, status_payload
 from sitl.zenoh_link import truth_key
@@ -67,8 +67,7 @@ class _VehicleChannel:
     publishers: dict[str, zenoh.Publisher] = field(default_factory=dict)
     heartbeat: dict[str, Any] | None = None
     truth: TruthView = field(default_factory=TruthView)
-    truth_raw: bytes | None = None  # parsed only when someone asks for the status
-    truth_meter: RateMeter = field(default_factory=lambda: RateMeter(2.0))
+    physics_raw: bytes | None = None  # the latest truth/status, parsed only when someone asks for ours
     entities: list[Any] = field(default_factory=list)
     link_was_up: bool = False
 
@@ -101,18 +100,19 @@ class Mirror:
             self._channels[name] = channel
         channel.entities.append(self.session.declare_queryable(
             status_key(name), lambda query, c=channel: self._answer_status(query, c)))
+        # The physics server's status, not its truth: truth/state would bring every sample over the
+        # network for a status asked once in a while (sitl/truth_status.py says what that cost).
         channel.entities.append(self.session.declare_subscriber(
-            truth_key(name, "state"), lambda sample, c=channel: self._on_truth(sample, c)))
+            truth_key(name, "status"), lambda sample, c=channel: self._on_physics_status(sample, c)))
         log.info("mirroring vehicle %r on tethersim/%s/mavlink/*", name, name)
         return channel
 
-    def _on_truth(self, sample: zenoh.Sample, channel: _VehicleChannel) -> None:
+    def _on_physics_status(self, sample: zenoh.Sample, channel: _VehicleChannel) -> None:
         now = self.clock()
         raw = sample.payload.to_bytes()
         with self._lock:
-            channel.truth_meter.add(now)
             channel.truth.last_heard = now
-            channel.truth_raw = raw
+            channel.physics_raw = raw
 
     def status(self, name: str) -> dict[str, Any]:
         """The status answer for one vehicle (also what the queryable replies)."""
@@ -121,14 +121,15 @@ class Mirror:
         self._check_silence(now)  # so that "up: false" and its link_losses count always agree
         with self._lock:
             channel.counters.rates_hz = channel.rates.rates(now)
-            channel.truth.rate_hz = channel.truth_meter.rate(now)
-            if channel.truth_raw is not None:
+            if channel.physics_raw is not None:
                 try:
-                    latest = json_text.decode(channel.truth_raw)
+                    latest = json_text.decode(channel.physics_raw)
                 except ValueError:
                     latest = None
                 channel.truth.latest = latest if isinstance(latest, dict) else None
-                channel.truth_raw = None
+                rate = channel.truth.latest.get("truth_rate_hz") if channel.truth.latest else None
+                channel.truth.rate_hz = float(rate) if isinstance(rate, (int, float)) else 0.0
+                channel.physics_raw = None
             return status_payload(name, now, os.getpid(), channel.counters, channel.heartbeat, channel.truth)
 
     def _answer_status(self, query: zenoh.Query, channel: _VehicleChannel) -> None:

@@ -1,8 +1,9 @@
 """The answer of the `tethersim/<vehicle>/status` queryable: which processes are up and how the links are.
 
-Pure: the mirror hands in what it has counted and the latest truth it has heard, this returns the
-JSON-ready dict (schema sitl/telemetry/schemas/mavlink_mirror_status.json). "Up" is judged from what arrives,
-never from process tables, so the same answer is right when the vehicle is real hardware on a radio.
+Pure: the mirror hands in what it has counted and the latest physics status it has heard
+(`truth/status`, sitl/truth_status.py), this returns the JSON-ready dict (schema
+sitl/telemetry/schemas/mavlink_mirror_status.json). "Up" is judged from what arrives, never from
+process tables, so the same answer is right when the vehicle is real hardware on a radio.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from sitl.telemetry.mavlink_json import STATUS_SCHEMA, flight_mode_name, is_arme
 
 # A MAVLink link is up while something arrived within this many seconds (3 missed 1 Hz heartbeats).
 LINK_TIMEOUT_S = 3.0
-# The physics server publishes truth at >= 100 Hz; a second of silence means it is gone or stopped.
+# The physics server publishes its status at 5 Hz (and truth at >= 100 Hz) while it runs, 5 Hz while
+# it waits: a second of silence means it is gone or stopped.
 TRUTH_TIMEOUT_S = 1.0
 
 
@@ -35,7 +37,7 @@ class LinkCounters:
 
 @dataclass
 class TruthView:
-    """The latest `truth/state` the mirror heard, with its arrival rate."""
+    """The latest `truth/status` the mirror heard: when, the truth's rate it reports, the payload."""
 
     last_heard: float | None = None
     rate_hz: float = 0.0
@@ -63,7 +65,8 @@ def status_payload(vehicle: str, now: float, pid: int, link: LinkCounters,
                                      int(heartbeat.get("custom_mode", 0))),
         })
     latest = truth.latest or {}
-    physics: dict[str, Any] = {"up": physics_up, "last_heard_s": truth_age, "truth_rate_hz": truth.rate_hz,
+    physics: dict[str, Any] = {"up": physics_up, "last_heard_s": truth_age,
+                               "truth_rate_hz": truth.rate_hz if physics_up else 0.0,
                                "status": latest.get("status"), "mode": latest.get("mode"),
                                "sim_time": latest.get("time")}
     return {
@@ -81,7 +84,7 @@ def status_payload(vehicle: str, now: float, pid: int, link: LinkCounters,
             "rates_hz": dict(link.rates_hz), "bad_data": link.bad_data,
             "heartbeats_sent": link.heartbeats_sent, "link_losses": link.link_losses,
         },
-        # The physics server's own counters, passed through as it publishes them on truth/state.
+        # The physics server's own counters, passed through as it publishes them (truth/status).
         "pacing": dict(latest.get("pacing") or {}),
         "simulator_link": dict(latest.get("link") or {}),
         "faults": dict(latest.get("faults") or {}),

@@ -17,9 +17,9 @@ from sitl_helpers import REPO, FakeAutopilot, ServerProcess
 
 pytestmark = pytest.mark.integration
 
-SCHEMA = json.loads(
-    (Path(__file__).resolve().parents[2] / "sitl" / "telemetry" / "schemas" / "truth_state.json").read_text()
-)
+SCHEMAS = Path(__file__).resolve().parents[2] / "sitl" / "telemetry" / "schemas"
+SCHEMA = json.loads((SCHEMAS / "truth_state.json").read_text())
+STATUS_SCHEMA = json.loads((SCHEMAS / "truth_status.json").read_text())
 
 
 def client_session(endpoint: str) -> zenoh.Session:
@@ -83,8 +83,10 @@ def test_truth_rate_fields_schema_config_and_faults(tmp_path):
     session = client_session(server.zenoh_endpoint)
     stop = threading.Event()
     try:
-        truth = TruthLog()
+        truth, status = TruthLog(), TruthLog()
         subscriber = session.declare_subscriber("tethersim/drone1/truth/state", truth)
+        status_subscriber = session.declare_subscriber("tethersim/drone1/truth/status", status)
+        waiting = status.wait_for(lambda p: p["status"] == "waiting")  # published while it waits, too
         ap = FakeAutopilot(server.port)
         first = ap.next_sensor()
         # One message, armed, without the lockstep flag: real time; then silence, as from a dead autopilot.
@@ -97,17 +99,23 @@ def test_truth_rate_fields_schema_config_and_faults(tmp_path):
         reader = threading.Thread(target=drain, daemon=True)
         reader.start()
         spinning = truth.wait_for(lambda p: p["mode"] == "realtime" and p["motors"]["commands"] == [0.5] * 4)
+        # The change of mode goes out on truth/status with the first truth sample that shows it.
+        first_realtime = truth.wait_for(lambda p: p["mode"] == "realtime")
+        assert status.wait_for(lambda p: p["mode"] == "realtime")["time"] == first_realtime["time"]
+        assert waiting["mode"] == "none" and waiting["time"] == 0.0
         # The ESCs time out 0.2 s (simulated) after the last actuator message and the rotors spin down.
         stopped = truth.wait_for(
             lambda p: p["motors"]["commands"] == [0.0] * 4 and max(p["motors"]["speeds"]) < 0.01,
             after=spinning["time"],
         )
         assert 0.15 < stopped["time"] - spinning["time"] < 1.0 and stopped["link"]["armed"]
-        with truth.lock:
+        with truth.lock, status.lock:
             truth.samples.clear()
+            status.samples.clear()
         time.sleep(2.0)
-        with truth.lock:
+        with truth.lock, status.lock:
             samples = list(truth.samples)
+            statuses = list(status.samples)
         arrivals = [t for t, _ in samples]
         assert len(samples) > 100
         assert (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]) >= 100.0
@@ -122,6 +130,16 @@ def test_truth_rate_fields_schema_config_and_faults(tmp_path):
         assert latest["position"][2] == pytest.approx(-0.119, abs=0.005)
         assert {"frames", "late_frames", "worst_lateness_ms", "real_time_factor"} <= set(latest["pacing"])
         assert latest["link"]["connected"] and latest["link"]["actuator_messages"] == 1
+        # truth/status: about 5 a wall second beside some 250 truth samples, saying what truth/state says
+        assert 7 <= len(statuses) <= 12, len(statuses)
+        for _, payload in statuses:
+            jsonschema.validate(payload, STATUS_SCHEMA)
+        last_status = statuses[-1][1]
+        assert (last_status["status"], last_status["mode"]) == (latest["status"], latest["mode"])
+        assert last_status["faults"] == latest["faults"]
+        assert last_status["link"]["actuator_messages"] == 1
+        measured = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+        assert last_status["truth_rate_hz"] == pytest.approx(measured, rel=0.25)
 
         config = ask(session, "tethersim/drone1/truth/config")
         assert config["config"]["tether"]["links"] == 20 and config["running"]["tether_attached"]
@@ -163,6 +181,7 @@ def test_truth_rate_fields_schema_config_and_faults(tmp_path):
         assert inject(server.zenoh_endpoint, "break").returncode == 0  # accepted, then refused when applied
         truth.wait_for(lambda p: any("rejected tether_break" in e["text"] for e in p["events"]))
         subscriber.undeclare()
+        status_subscriber.undeclare()
         assert server.alive()
     finally:
         stop.set()

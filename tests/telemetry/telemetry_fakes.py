@@ -92,7 +92,7 @@ def run_vehicle(port: int, system_id: int) -> None:
 def run_truth(listen: str, vehicle: str, hz: float) -> None:
     import numpy as np
 
-    from sitl import config, truth, world
+    from sitl import config, truth, truth_status, world
     from sitl.zenoh_link import TruthChannel, open_session
     from vehicle_model import initial
 
@@ -120,7 +120,8 @@ def run_truth(listen: str, vehicle: str, hz: float) -> None:
             run = truth.RunStatus("running", "", "realtime", {"real_time_factor": 1.0, "late_frames": 0})
             tether = truth.TetherStatus(attached=True, original_links=model.links)
             payload = truth.state_payload(vehicle, model, snap, tether, run, (47.0, 8.0, 400.0))
-            channel.publish(json.dumps(payload))
+            channel.publish(json.dumps(payload), (run.status, run.mode),
+                            lambda rate, t=t, run=run: truth_status.status_payload(vehicle, t, run, rate))
             n += 1
             delay = start + n / hz - time.monotonic()
             if delay > 0:

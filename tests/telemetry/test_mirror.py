@@ -8,6 +8,7 @@ watches the mirror ride out the vehicle restarting.
 from __future__ import annotations
 
 import os
+import socket
 import time
 
 import jsonschema
@@ -19,9 +20,12 @@ from telemetry_fakes import STREAM_RATES
 from telemetry_procs import (
     FAKE_VEHICLE,
     SCHEMAS,
+    TETHERSIM,
     Collector,
+    free_port,
     load_schema,
     peer_session,
+    processes,
     query_json,
     rate_hz,
     wait_for,
@@ -135,3 +139,18 @@ def test_mirror_survives_the_vehicle_restarting(stack):
     assert mirror.alive(), mirror.output()
     status = query_json(session, f"tethersim/{VEHICLE}/status")[0][1]
     assert status["processes"]["autopilot"]["up"] and status["link"]["heartbeats_sent"] > sent_while_down
+
+
+def test_the_mirror_draws_the_physics_status_not_every_truth_sample(tmp_path):
+    """Its status answer needs the server's run state, which truth/status carries a few times a second;
+    a subscription to truth/state would bring every sample over the network (the lockstep ran 20 - 30 %
+    slower with one). Checked on a network of its own, by whether a publisher has a matching subscriber."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with peer_session(listen=endpoint) as session, processes(tmp_path) as start:
+        state = session.declare_publisher("tethersim/solo/truth/state")
+        status = session.declare_publisher("tethersim/solo/truth/status")
+        mirror = start("mirror", [*TETHERSIM, "telemetry", "mirror", "--zenoh", endpoint, "--mavlink",
+                                  f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}", "--vehicle", "solo"])
+        assert wait_for(lambda: status.matching_status.matching, 60.0), mirror.output()
+        assert wait_for(lambda: query_json(session, "tethersim/solo/status"), 30.0)  # it is up and answering
+        assert not state.matching_status.matching
