@@ -3,9 +3,9 @@
 A process that reports on the physics server (the MAVLink mirror's status queryable) needs what it
 is doing, its pacing and link counters and how fast it publishes truth, not the truth itself: a
 subscription to truth/state draws every sample over the network (125 a wall second at --speed 0,
-4 - 18 kB each), and that delivery cost the lockstep 15 - 30 % of its speed on 2 cores
+4 - 18 kB each), and that delivery cost the lockstep a fifth to a quarter of its speed on 2 cores
 (benchmarks/README.md, eleventh session). So the server publishes this small payload beside its
-truth, at most `MAX_HZ` a wall second and at once when its status or mode changes.
+truth, about `MAX_HZ` a wall second at most and at once when its status, mode or detail changes.
 
 Pure: the server hands in its run status and clock; schema `sitl/telemetry/schemas/truth_status.json`.
 """

@@ -16,8 +16,8 @@ from sitl.telemetry.mavlink_json import STATUS_SCHEMA, flight_mode_name, is_arme
 
 # A MAVLink link is up while something arrived within this many seconds (3 missed 1 Hz heartbeats).
 LINK_TIMEOUT_S = 3.0
-# The physics server publishes its status at 5 Hz (and truth at >= 100 Hz) while it runs, 5 Hz while
-# it waits: a second of silence means it is gone or stopped.
+# The physics server publishes its status (truth/status) about 5 times a second, running or waiting:
+# a second of silence means it is gone or stopped.
 TRUTH_TIMEOUT_S = 1.0
 
 

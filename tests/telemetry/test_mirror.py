@@ -143,8 +143,9 @@ def test_mirror_survives_the_vehicle_restarting(stack):
 
 def test_the_mirror_draws_the_physics_status_not_every_truth_sample(tmp_path):
     """Its status answer needs the server's run state, which truth/status carries a few times a second;
-    a subscription to truth/state would bring every sample over the network (the lockstep ran 20 - 30 %
-    slower with one). Checked on a network of its own, by whether a publisher has a matching subscriber."""
+    a subscription to truth/state would bring every sample over the network (the lockstep lost a fifth
+    to a quarter of its speed to that). Checked on a network of its own, by whether a publisher has a
+    matching subscriber."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with peer_session(listen=endpoint) as session, processes(tmp_path) as start:
         state = session.declare_publisher("tethersim/solo/truth/state")
