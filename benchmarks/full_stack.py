@@ -7,13 +7,14 @@ it has stepped through) in 1 s windows. The figure is the median window's ratio 
 wall time, with the machine's load average printed beside it (the machine is shared).
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/full_stack.py [--seconds 20] [--speed 0]
-        [--config FILE] [--links N] [--py-spy DIR] [--json FILE] [--strict]
+        [--config FILE] [--links N] [--viewers] [--py-spy DIR] [--json FILE] [--strict]
 
 `--py-spy DIR` samples every child process with py-spy (`--format raw`, collapsed stacks) for the
 measured span and prints, per process, the functions with the most samples (self and total); the
 raw files stay in DIR. py-spy counts a thread blocked in a system call or waiting for a core as
 busy; `--gil` samples only the thread holding the GIL, which is closer to where Python spends CPU.
-`--speed 1 --config examples/winch.toml --links 200` measures a 100 m tether
+`--viewers` adds the dashboard and the Foxglove server (on free ports), as a plain `tethersim up`
+starts them. `--speed 1 --config examples/winch.toml --links 200` measures a 100 m tether
 at real time. `--strict` exits 1 when the floor fails: 10x for --speed 0, 0.98 of --speed otherwise.
 """
 
@@ -46,8 +47,11 @@ FRAME_HZ = 250  # the server's sensor frames (HIL_SENSOR) per simulated second
 def up_command(args: argparse.Namespace, config: Path | None) -> tuple[list[str], int]:
     """`tethersim up` on free ports; returns the argv and the port the GCS link sends to."""
     qgc = free_port_block(1, socket.SOCK_DGRAM)
+    viewers = (["--dashboard-port", str(free_port_block(1, socket.SOCK_STREAM)),
+                "--foxglove-port", str(free_port_block(1, socket.SOCK_STREAM))] if args.viewers
+               else ["--no-dashboard", "--no-foxglove"])
     argv = [sys.executable, "-m", "scenarios.cli", "up", "--speed", repr(args.speed), "--seed", "1",
-            "--no-dashboard", "--no-foxglove",
+            *viewers,
             "--sim-port", str(free_port_block(1, socket.SOCK_STREAM)),
             "--gcs-port", str(free_port_block(1)), "--qgc-port", str(qgc),
             "--api-port", str(free_port_block(1)), "--mavsdk-port", str(free_port_block(1)),
@@ -157,6 +161,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="also write the figures here")
     ap.add_argument("--strict", action="store_true", help="exit 1 unless the floor holds")
     ap.add_argument("--keep", action="store_true", help="keep the run directory (logs of up, children)")
+    ap.add_argument("--viewers", action="store_true",
+                    help="also the dashboard and the Foxglove server, as a plain `tethersim up` has them "
+                         "(each draws every truth sample; the floor is measured without them)")
     args = ap.parse_args(argv)
     args.tmp = Path(tempfile.mkdtemp(prefix="tethersim-full-stack-"))
     config = args.config.resolve() if args.config else None
