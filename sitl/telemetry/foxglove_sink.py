@@ -21,6 +21,8 @@ from sitl import json_text
 from sitl.telemetry.foxglove_messages import SCHEMALESS, Outgoing, sample_messages
 from sitl.telemetry.record import decode_payload
 
+UNWATCHED_REFRESH_NS = 1_000_000_000
+
 
 class FoxgloveChannels:
     """Channels on one Foxglove context, created on first use and kept by topic."""
@@ -30,6 +32,9 @@ class FoxgloveChannels:
         self._channels: dict[str, Any] = {}
         self.messages = 0
         self.skipped = 0  # samples that are not JSON objects: nothing to show
+        self.unwatched = 0  # samples left unconverted: no sink wanted any of their channels
+        self._topics_of: dict[str, list[str]] = {}  # Zenoh key -> the topics its last conversion gave
+        self._converted_ns: dict[str, int] = {}  # Zenoh key -> log time of its last conversion
 
     def _channel(self, item: Outgoing) -> Any:
         channel = self._channels.get(item.topic)
@@ -57,13 +62,26 @@ class FoxgloveChannels:
             self.messages += 1
 
     def log_sample(self, key: str, payload: bytes, log_time_ns: int) -> int:
-        """Convert and log one Zenoh sample; the number of messages it gave."""
+        """Convert and log one Zenoh sample; the number of messages it gave.
+
+        A sample whose channels have no sink (a live server nobody subscribed to; a file is a sink of
+        every channel) is not converted: the conversion is a few hundred microseconds of a truth
+        sample, on the cores a fast lockstep run needs. Its key is still converted once every
+        `UNWATCHED_REFRESH_NS`, so that a topic it starts to give (a tether attached later) is
+        advertised and can be subscribed to."""
+        topics = self._topics_of.get(key)
+        if (topics is not None and not any(self._channels[t].has_sinks() for t in topics)
+                and log_time_ns - self._converted_ns.get(key, 0) < UNWATCHED_REFRESH_NS):
+            self.unwatched += 1
+            return 0
         field, value = decode_payload(payload)
         items = sample_messages(key, value, log_time_ns) if field == "payload" else []
         if not items:
             self.skipped += 1
             return 0
         self.log(items, log_time_ns)
+        self._topics_of[key] = [item.topic for item in items]
+        self._converted_ns[key] = log_time_ns
         return len(items)
 
     @property
