@@ -30,7 +30,7 @@ from pymavlink import mavutil
 from sitl import json_text
 from sitl.rates import RateTable
 from sitl.telemetry.mavlink_json import mavlink_key, message_payload, status_key
-from sitl.telemetry.status import LINK_TIMEOUT_S, LinkCounters, TruthView, status_payload
+from sitl.telemetry.status import LINK_TIMEOUT_S, LinkCounters, PhysicsView, status_payload
 from sitl.zenoh_link import truth_key
 
 log = logging.getLogger("sitl.telemetry.mirror")
@@ -66,7 +66,7 @@ class _VehicleChannel:
     rates: RateTable = field(default_factory=RateTable)
     publishers: dict[str, zenoh.Publisher] = field(default_factory=dict)
     heartbeat: dict[str, Any] | None = None
-    truth: TruthView = field(default_factory=TruthView)
+    physics: PhysicsView = field(default_factory=PhysicsView)
     physics_raw: bytes | None = None  # the latest truth/status, parsed only when someone asks for ours
     entities: list[Any] = field(default_factory=list)
     link_was_up: bool = False
@@ -111,7 +111,7 @@ class Mirror:
         now = self.clock()
         raw = sample.payload.to_bytes()
         with self._lock:
-            channel.truth.last_heard = now
+            channel.physics.last_heard = now
             channel.physics_raw = raw
 
     def status(self, name: str) -> dict[str, Any]:
@@ -126,11 +126,12 @@ class Mirror:
                     latest = json_text.decode(channel.physics_raw)
                 except ValueError:
                     latest = None
-                channel.truth.latest = latest if isinstance(latest, dict) else None
-                rate = channel.truth.latest.get("truth_rate_hz") if channel.truth.latest else None
-                channel.truth.rate_hz = float(rate) if isinstance(rate, (int, float)) else 0.0
+                channel.physics.latest = latest if isinstance(latest, dict) else None
+                rate = channel.physics.latest.get("truth_rate_hz") if channel.physics.latest else None
+                channel.physics.rate_hz = float(rate) if isinstance(rate, (int, float)) else 0.0
                 channel.physics_raw = None
-            return status_payload(name, now, os.getpid(), channel.counters, channel.heartbeat, channel.truth)
+            return status_payload(name, now, os.getpid(), channel.counters, channel.heartbeat,
+                                  channel.physics)
 
     def _answer_status(self, query: zenoh.Query, channel: _VehicleChannel) -> None:
         try:

@@ -18,7 +18,7 @@ from sitl.telemetry.mavlink_json import STATUS_SCHEMA, flight_mode_name, is_arme
 LINK_TIMEOUT_S = 3.0
 # The physics server publishes its status (truth/status) about 5 times a second, running or waiting:
 # a second of silence means it is gone or stopped.
-TRUTH_TIMEOUT_S = 1.0
+PHYSICS_TIMEOUT_S = 1.0
 
 
 @dataclass
@@ -36,7 +36,7 @@ class LinkCounters:
 
 
 @dataclass
-class TruthView:
+class PhysicsView:
     """The latest `truth/status` the mirror heard: when, the truth's rate it reports, the payload."""
 
     last_heard: float | None = None
@@ -49,11 +49,11 @@ def _age(now: float, then: float | None) -> float | None:
 
 
 def status_payload(vehicle: str, now: float, pid: int, link: LinkCounters,
-                   heartbeat: Mapping[str, Any] | None, truth: TruthView) -> dict[str, Any]:
+                   heartbeat: Mapping[str, Any] | None, physics_view: PhysicsView) -> dict[str, Any]:
     link_age = _age(now, link.last_heard)
     link_up = link_age is not None and link_age < LINK_TIMEOUT_S
-    truth_age = _age(now, truth.last_heard)
-    physics_up = truth_age is not None and truth_age < TRUTH_TIMEOUT_S
+    physics_age = _age(now, physics_view.last_heard)
+    physics_up = physics_age is not None and physics_age < PHYSICS_TIMEOUT_S
     autopilot: dict[str, Any] = {"up": link_up, "last_heard_s": link_age}
     if heartbeat is not None:
         autopilot.update({
@@ -64,9 +64,9 @@ def status_payload(vehicle: str, now: float, pid: int, link: LinkCounters,
             "mode": flight_mode_name(int(heartbeat.get("autopilot", 0)), int(heartbeat.get("base_mode", 0)),
                                      int(heartbeat.get("custom_mode", 0))),
         })
-    latest = truth.latest or {}
-    physics: dict[str, Any] = {"up": physics_up, "last_heard_s": truth_age,
-                               "truth_rate_hz": truth.rate_hz if physics_up else 0.0,
+    latest = physics_view.latest or {}
+    physics: dict[str, Any] = {"up": physics_up, "last_heard_s": physics_age,
+                               "truth_rate_hz": physics_view.rate_hz if physics_up else 0.0,
                                "status": latest.get("status"), "mode": latest.get("mode"),
                                "sim_time": latest.get("time")}
     return {

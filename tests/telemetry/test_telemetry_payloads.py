@@ -19,7 +19,7 @@ from sitl.rates import RateMeter, RateTable
 from sitl.telemetry.dashboard_frame import FrameBuilder, rotation_from_quaternion, setpoint_position
 from sitl.telemetry.mavlink_json import SCHEMA, flight_mode_name, is_armed, json_value, message_payload
 from sitl.telemetry.record import RecordError, parse_line, record_line, rename_vehicle
-from sitl.telemetry.status import LinkCounters, TruthView, status_payload
+from sitl.telemetry.status import LinkCounters, PhysicsView, status_payload
 
 MAV = mavlink.MAVLink(None, srcSystem=3, srcComponent=1)
 
@@ -112,7 +112,7 @@ def test_status_payload_validates_and_judges_liveness_from_arrivals():
                             rates_hz={"HEARTBEAT": 1.0})
     heartbeat = {"type": 2, "autopilot": 12, "base_mode": 129, "custom_mode": 4 << 16 | 3 << 24,
                  "system_status": 4, "source_system": 1, "source_component": 1}
-    truth_view = TruthView(last_heard=105.5, rate_hz=125.0,
+    truth_view = PhysicsView(last_heard=105.5, rate_hz=125.0,
                            latest={"status": "running", "mode": "lockstep", "time": 5.0,
                                    "pacing": {"real_time_factor": 1.0}, "link": {}, "faults": {}})
     status = status_payload("v", 106.0, 42, counters, heartbeat, truth_view)
@@ -123,7 +123,7 @@ def test_status_payload_validates_and_judges_liveness_from_arrivals():
     later = status_payload("v", 110.0, 42, counters, heartbeat, truth_view)
     assert not later["processes"]["autopilot"]["up"] and not later["processes"]["physics"]["up"]
     assert not later["link"]["healthy"] and later["link"]["last_heard_s"] == pytest.approx(5.0)
-    nothing = status_payload("v", 1.0, 42, LinkCounters("x", 0.0), None, TruthView())
+    nothing = status_payload("v", 1.0, 42, LinkCounters("x", 0.0), None, PhysicsView())
     jsonschema.validate(nothing, load_schema("mavlink_mirror_status.json"))
     assert nothing["link"]["last_heard_s"] is None and nothing["pacing"] == {}
 
