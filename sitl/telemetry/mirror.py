@@ -127,8 +127,6 @@ class Mirror:
                 except ValueError:
                     latest = None
                 channel.physics.latest = latest if isinstance(latest, dict) else None
-                rate = channel.physics.latest.get("truth_rate_hz") if channel.physics.latest else None
-                channel.physics.rate_hz = float(rate) if isinstance(rate, (int, float)) else 0.0
                 channel.physics_raw = None
             return status_payload(name, now, os.getpid(), channel.counters, channel.heartbeat,
                                   channel.physics)

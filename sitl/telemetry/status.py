@@ -37,10 +37,9 @@ class LinkCounters:
 
 @dataclass
 class PhysicsView:
-    """The latest `truth/status` the mirror heard: when, the truth's rate it reports, the payload."""
+    """The latest `truth/status` the mirror heard, and when."""
 
     last_heard: float | None = None
-    rate_hz: float = 0.0
     latest: Mapping[str, Any] | None = None
 
 
@@ -65,8 +64,10 @@ def status_payload(vehicle: str, now: float, pid: int, link: LinkCounters,
                                      int(heartbeat.get("custom_mode", 0))),
         })
     latest = physics_view.latest or {}
+    rate = latest.get("truth_rate_hz")  # the server's own count of its truth samples
     physics: dict[str, Any] = {"up": physics_up, "last_heard_s": physics_age,
-                               "truth_rate_hz": physics_view.rate_hz if physics_up else 0.0,
+                               "truth_rate_hz": float(rate) if physics_up and isinstance(rate, (int, float))
+                               else 0.0,
                                "status": latest.get("status"), "mode": latest.get("mode"),
                                "sim_time": latest.get("time")}
     return {

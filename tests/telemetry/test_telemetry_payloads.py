@@ -112,9 +112,10 @@ def test_status_payload_validates_and_judges_liveness_from_arrivals():
                             rates_hz={"HEARTBEAT": 1.0})
     heartbeat = {"type": 2, "autopilot": 12, "base_mode": 129, "custom_mode": 4 << 16 | 3 << 24,
                  "system_status": 4, "source_system": 1, "source_component": 1}
-    truth_view = PhysicsView(last_heard=105.5, rate_hz=125.0,
-                           latest={"status": "running", "mode": "lockstep", "time": 5.0,
-                                   "pacing": {"real_time_factor": 1.0}, "link": {}, "faults": {}})
+    truth_view = PhysicsView(last_heard=105.5,
+                             latest={"truth_rate_hz": 125.0, "status": "running", "mode": "lockstep",
+                                     "time": 5.0, "pacing": {"real_time_factor": 1.0}, "link": {},
+                                     "faults": {}})
     status = status_payload("v", 106.0, 42, counters, heartbeat, truth_view)
     jsonschema.validate(status, load_schema("mavlink_mirror_status.json"))
     autopilot = status["processes"]["autopilot"]
