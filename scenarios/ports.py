@@ -29,7 +29,8 @@ def _ephemeral_start() -> int:
         return IANA_EPHEMERAL_START
 
 
-def _free(port: int, kind: int) -> bool:
+def is_free(port: int, kind: int) -> bool:
+    """Whether a loopback socket of this kind (TCP or UDP) could bind `port` now."""
     with socket.socket(socket.AF_INET, kind) as s:
         try:
             s.bind(("127.0.0.1", port))
@@ -55,12 +56,12 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 def free_port_block(count: int, kind: int = socket.SOCK_STREAM) -> int:
     """A base port with `count` consecutive free ports from it (a fleet's instance i takes base + i)."""
     for base in _candidates(count):
-        if all(_free(base + i, kind) for i in range(count)):
+        if all(is_free(base + i, kind) for i in range(count)):
             return base
     for _ in range(ATTEMPTS):  # the kernel's choice, as before
         with socket.socket(socket.AF_INET, kind) as s:
             s.bind(("127.0.0.1", 0))
             base = s.getsockname()[1]
-        if base + count < 65536 and all(_free(base + i, kind) for i in range(count)):
+        if base + count < 65536 and all(is_free(base + i, kind) for i in range(count)):
             return base
     raise RuntimeError(f"no block of {count} free loopback ports")

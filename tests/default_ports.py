@@ -17,6 +17,8 @@ import socket
 import time
 from types import TracebackType
 
+from scenarios import ports
+
 LOCK = "/tmp/tethersim-default-ports.lock"
 # What `tethersim up` listens on by default (scenarios/launcher.py): the simulators of two vehicles,
 # the ardupilot personality's MAVLink TCP, Zenoh, the dashboard, Foxglove ...
@@ -34,19 +36,10 @@ def _tcp_served(port: int) -> bool:
     return True
 
 
-def _udp_bound(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        try:
-            probe.bind(("127.0.0.1", port))
-        except OSError:
-            return True
-    return False
-
-
 def busy_ports() -> list[str]:
     """The default ports some process serves or holds now, as `tcp/4560`, `udp/18570`."""
     return [f"tcp/{p}" for p in DEFAULT_TCP_PORTS if _tcp_served(p)] + [
-        f"udp/{p}" for p in DEFAULT_UDP_PORTS if _udp_bound(p)
+        f"udp/{p}" for p in DEFAULT_UDP_PORTS if not ports.is_free(p, socket.SOCK_DGRAM)
     ]
 
 
