@@ -306,6 +306,20 @@ class Gcs:
             if msg is not None and (types is None or msg.get_type() in types):
                 return msg
 
+    def wait_text(self, fragment: str, timeout: float, what: str, since: int = 0) -> str:
+        """A STATUSTEXT containing `fragment` among those received from `texts[since]` on. The reader
+        records each as it arrives, so one that came while another wait let it pass still counts. Like
+        `wait`, it reads the queue as it goes: what is read next came after the text."""
+        deadline = time.monotonic() + timeout
+        while True:
+            msg = self.recv(("STATUSTEXT",), timeout=0.05)  # the queue up to now, as `wait` reads it
+            if msg is None or fragment in msg.text:
+                for text in self.texts[since:]:
+                    if fragment in text:
+                        return text
+            if time.monotonic() >= deadline:
+                raise AssertionError(f"timed out waiting for {what}; texts {self.texts[-8:]}")
+
     def wait(self, predicate, types, timeout: float, what: str):
         """The first message of `types` for which predicate(msg) is true; fails the test after timeout."""
         deadline = time.monotonic() + timeout

@@ -188,8 +188,9 @@ def test_guided_takeoff_goto_yaw_body_offset_rtl_and_disarm_delay(ardu):
         gcs.mav.set_position_target_local_ned_send(
             0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b0000_1111_1100_0111, 0, 0, 0, -0.5, 0, 0, 0, 0, 0, 0, 0
         )
+    stopped = len(gcs.texts)  # the failsafe's text may come while the next wait reads heartbeats
     gcs.wait(mode_is(GUIDED), ("HEARTBEAT",), 5.0, "GUIDED while following velocities")
-    gcs.wait(lambda m: "offboard lost" in m.text, ("STATUSTEXT",), 30.0, "the stream stopping")
+    gcs.wait_text("offboard lost", 30.0, "the stream stopping", since=stopped)
     gcs.wait(mode_is(GUIDED), ("HEARTBEAT",), 5.0, "GUIDED, holding, after the stream")
     first = gcs.position()
     n_stop, _ = geo.to_local(first.lat * 1e-7, first.lon * 1e-7, 0.0, lat0, lon0, 0.0)[:2]
