@@ -263,25 +263,33 @@ class MavlinkGcs:
 
     # ---- the clock ticks ----------------------------------------------------------------
     def tick(self, now_us: int) -> None:
-        """Called once per sensor sample: status texts, navigator events, due streams."""
+        """Called once per sensor sample: status texts, navigator events, due streams, all of them in
+        one datagram (one write on TCP) per address."""
         wall = self.clock()
         self.last_sim_wall = wall
         self._update_link_status(wall)
-        self._flush_texts_and_events()
-        self._send_winch_requests()
-        for ls in self.links:
-            if 0 <= ls.next_due_us <= now_us + 10_000_000 and now_us < ls.next_due_us:
-                continue
-            earliest = -1
-            for name, stream in ls.streams.items():
-                if stream.interval_us <= 0:
+        links = self.links
+        for ls in links:
+            ls.link.hold()
+        try:
+            self._flush_texts_and_events()
+            self._send_winch_requests()
+            for ls in links:
+                if 0 <= ls.next_due_us <= now_us + 10_000_000 and now_us < ls.next_due_us:
                     continue
-                following = next_send_us(stream.next_us, stream.interval_us, now_us)
-                if following is not None:
-                    stream.next_us = following
-                    self._send_stream(ls, name)
-                earliest = stream.next_us if earliest < 0 else min(earliest, stream.next_us)
-            ls.next_due_us = earliest
+                earliest = -1
+                for name, stream in ls.streams.items():
+                    if stream.interval_us <= 0:
+                        continue
+                    following = next_send_us(stream.next_us, stream.interval_us, now_us)
+                    if following is not None:
+                        stream.next_us = following
+                        self._send_stream(ls, name)
+                    earliest = stream.next_us if earliest < 0 else min(earliest, stream.next_us)
+                ls.next_due_us = earliest
+        finally:
+            for ls in links:
+                ls.link.release()
 
     def poll(self) -> None:
         """Called every loop turn: wall-clock work (keep-alive, parameter lists, mission retries)."""

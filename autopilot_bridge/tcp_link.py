@@ -37,6 +37,7 @@ class TcpLink(SocketLink):
         self.mav = dialect.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._parser = robust_parser(dialect)
         self._out = bytearray()
+        self._holding = False
         self.closed = False
         self.bad_packets = 0
         self.sent = 0
@@ -77,6 +78,15 @@ class TcpLink(SocketLink):
             return  # the client does not keep up: drop, never block the loop
         self._out += buf
         self.sent += 1
+        if not self._holding:
+            self.flush()
+
+    def hold(self) -> None:
+        """Queue what is sent until `release`: one write for a sensor step's streams."""
+        self._holding = True
+
+    def release(self) -> None:
+        self._holding = False
         self.flush()
 
     def flush(self) -> None:

@@ -4,6 +4,11 @@ Like PX4, the link also answers whoever talks to it: every address that sends a 
 packet becomes a peer and receives the telemetry too, until it has been silent for PEER_TIMEOUT_S.
 Garbage never stops the link: the parser is in robust mode, and each call reads a bounded number of
 datagrams so that a flood cannot starve the control loop.
+
+The streams due in one sensor step go to each address in one datagram (`hold` ... `release`), as
+ArduPilot's UDP links pack theirs, where PX4 sends one message a datagram: every MAVLink parser reads
+a datagram as a stream of frames (MAVSDK's `MavlinkReceiver::parse_message`, pymavlink's `parse_char`
+buffer), and a send to a port costs more than framing the message (docs/protocols.md).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ log = logging.getLogger(__name__)
 PEER_TIMEOUT_S = 10.0
 MAX_DATAGRAMS_PER_READ = 64
 SOCKET_BUFFER = 1 << 20
+MAX_DATAGRAM = 1400  # bytes of held messages sent as one datagram: under an Ethernet MTU's payload
 # the telemetry streamed at tens of hertz (numbers and number arrays only): framed by mavlink_wire's
 # precompiled structs, the same bytes as pymavlink's pack at a third of its cost
 HOT_STREAMS = ("ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "VFR_HUD",
@@ -55,7 +61,9 @@ class UdpLink(SocketLink):
         self._parsers: dict[tuple[str, int], mavlink.MAVLink] = {}
         self.peers: dict[tuple[str, int], float] = {}  # address -> wall time last heard
         self.bad_packets = 0
-        self.sent = 0
+        self.sent = 0  # messages handed to the socket, one per address
+        self.datagrams = 0
+        self._held: dict[tuple[str, int], tuple[bytearray, int]] | None = None
 
     def receive(self) -> list[tuple[object, tuple[str, int]]]:
         """Decoded messages with their sender, from the datagrams waiting now."""
@@ -99,19 +107,43 @@ class UdpLink(SocketLink):
         return dests
 
     def send(self, msg: object, to: tuple[str, int] | None = None) -> None:
-        """Send one message to one address, or to the remote and every live peer."""
+        """Send one message to one address, or to the remote and every live peer (held: queue it)."""
         cls = type(msg)
         if cls in self._hot_classes:
             buf = self._hot.pack(cls, *[getattr(msg, name) for name in msg.fieldnames])  # type: ignore[attr-defined]
         else:
             buf = msg.pack(self.mav)  # type: ignore[attr-defined]
         self.mav.seq = (self.mav.seq + 1) % 256
+        held = self._held
         for address in [to] if to is not None else self.destinations():
-            try:
-                self.sock.sendto(buf, address)
-                self.sent += 1
-            except OSError:  # nobody listening, or the buffer is full: UDP may drop
-                pass
+            if held is None:
+                self._send_datagram(buf, address, 1)
+                continue
+            queued, count = held.get(address) or (bytearray(), 0)
+            if count and len(queued) + len(buf) > MAX_DATAGRAM:
+                self._send_datagram(queued, address, count)
+                queued, count = bytearray(), 0
+            queued += buf
+            held[address] = (queued, count + 1)
+
+    def hold(self) -> None:
+        """Queue what is sent from now until `release`, per address."""
+        if self._held is None:
+            self._held = {}
+
+    def release(self) -> None:
+        """Send what was held: one datagram per address (more if it exceeds MAX_DATAGRAM), in order."""
+        held, self._held = self._held, None
+        for address, (queued, count) in (held or {}).items():
+            self._send_datagram(queued, address, count)
+
+    def _send_datagram(self, data: bytes | bytearray, address: tuple[str, int], messages: int) -> None:
+        try:
+            self.sock.sendto(data, address)
+        except OSError:  # nobody listening, or the buffer is full: UDP may drop
+            return
+        self.sent += messages
+        self.datagrams += 1
 
     def close(self) -> None:
         self.sock.close()

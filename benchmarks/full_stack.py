@@ -197,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         pids = {process_name(pid): pid for pid in children(up.pid)}
         cpu_start = {name: cpu_times(pid) for name, pid in pids.items()}
         threads_start = {name: thread_ticks(pid) for name, pid in pids.items()}
+        gcs_cpu_start = cpu_times(os.getpid())
         first = gcs.recv(("ATTITUDE",), timeout=10.0)
         assert first is not None, "no ATTITUDE from the autopilot"
         mark_wall, mark_sim = time.monotonic(), first.time_boot_ms * 1e-3
@@ -213,12 +214,14 @@ def main(argv: list[str] | None = None) -> int:
         overall = (mark_sim - start_sim) / (mark_wall - start_wall)
         frames = (mark_sim - start_sim) * FRAME_HZ
         cpu_end = {name: cpu_times(pid) for name, pid in pids.items()}
+        gcs_cpu_end = cpu_times(os.getpid())
         tick_us = 1e6 / os.sysconf("SC_CLK_TCK")
         threads_per_frame_us = {
             name: {thread: (ticks - threads_start[name].get(thread, 0)) * tick_us / frames
                    for thread, ticks in thread_ticks(pid).items()} for name, pid in pids.items()}
         system_per_frame_us = {name: 1e6 * (cpu_end[name][1] - cpu_start[name][1]) / frames for name in pids}
         cpu_per_frame_us = {name: 1e6 * (sum(cpu_end[name]) - sum(cpu_start[name])) / frames for name in pids}
+        gcs_cpu_per_frame_us = 1e6 * (sum(gcs_cpu_end) - sum(gcs_cpu_start)) / frames
         altitude = gcs.position().relative_alt * 1e-3
     finally:
         gcs.close()
@@ -248,6 +251,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{1e6 / FRAME_HZ / max(1e-9, sum(cpu_per_frame_us.values())) * (os.cpu_count() or 1):.1f}x on "
         f"{os.cpu_count()} CPUs (serial round trip: "
         f"{1e6 / FRAME_HZ / max(1e-9, sum(cpu_per_frame_us.values())):.1f}x)")
+    print(f"  the ground station (this script's pymavlink reader, on the same CPUs): "
+          f"{gcs_cpu_per_frame_us:.0f} us a frame")
     print("  of which system (kernel: system calls, loopback): " + ", ".join(
         f"{name} {us:.0f} us" for name, us in system_per_frame_us.items()))
     for name, per_thread in threads_per_frame_us.items():
@@ -261,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps({
             "speed": args.speed, "links": args.links, "config": str(args.config) if args.config else None,
             "windows": windows, "median": median, "cpu_per_frame_us": cpu_per_frame_us,
-            "system_per_frame_us": system_per_frame_us,
+            "system_per_frame_us": system_per_frame_us, "ground_station_per_frame_us": gcs_cpu_per_frame_us,
             "overall": overall, "floor": floor, "passed": passed,
             "load_before": load_before, "load_after": load_after}, indent=2))
     if not args.keep:
