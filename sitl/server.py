@@ -834,7 +834,7 @@ class SimulationServer:
 
     def _publish_truth(self, snap: truth.Snapshot) -> None:
         if self.truth_channel is not None:
-            self._publish(self._truth_json(snap))
+            self._publish(lambda: self._truth_json(snap))  # built only if a subscriber takes it
 
     def _truth_json(self, snap: truth.Snapshot) -> bytes:
         payload = truth.state_payload(
@@ -847,8 +847,9 @@ class SimulationServer:
         )
         return json_text.encode(payload)  # strict JSON: a NaN would go out as null
 
-    def _publish(self, truth_json: bytes) -> None:
-        """A truth sample out, and beside it the run status when due (sitl/truth_status.py)."""
+    def _publish(self, truth_json: bytes | Callable[[], bytes]) -> None:
+        """A truth sample out (the bytes, or what builds them), and beside it the run status when due
+        (sitl/truth_status.py)."""
         if self.truth_channel is None:
             return
         name, time_s = self.config.vehicle_name, self.time_us * 1e-6

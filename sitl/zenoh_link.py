@@ -79,21 +79,30 @@ class TruthChannel:
             encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.DROP,
         )
-        self._published = RateMeter(2.0)  # truth/state samples out, for truth/status's rate
+        self._offered = RateMeter(2.0)  # truth/state samples due, for truth/status's rate
         self._schedule = StatusSchedule()
+        # Whether any subscriber (here or across the network) matches truth/state: a sample nobody
+        # receives is not built. The listener first, then the present state, so no change is missed.
+        self._matching = self._publisher.declare_matching_listener(self._on_matching)
+        self.wanted = bool(self._publisher.matching_status.matching)
         self._config_json = config_json
         self._config_key = truth_key(vehicle, "config")
         self._queryable = session.declare_queryable(self._config_key, self._answer_config)
 
-    def publish(self, payload: bytes | str, state: object = None,
+    def publish(self, payload: bytes | str | Callable[[], bytes], state: object = None,
                 status: Callable[[float], dict] | None = None) -> None:
-        """A truth/state sample; beside it, when due, the truth/status `status(truth_rate_hz)` builds
-        (due by `truth_status.StatusSchedule`: a few times a second, and whenever `state` changed)."""
-        self._publisher.put(payload)
+        """A truth/state sample (`payload()` builds it, only while a subscriber matches); beside it,
+        when due, the truth/status `status(truth_rate_hz)` builds (due by `truth_status.StatusSchedule`:
+        a few times a second, and whenever `state` changed), whether or not anyone takes the truth."""
+        if self.wanted:
+            self._publisher.put(payload() if callable(payload) else payload)
         now = time.monotonic()
-        self._published.add(now)
+        self._offered.add(now)
         if status is not None and self._schedule.due(now, state):
-            self._status_publisher.put(json_text.encode(status(self._published.rate(now))))
+            self._status_publisher.put(json_text.encode(status(self._offered.rate(now))))
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:  # on a Zenoh thread: one assignment
+        self.wanted = bool(status.matching)
 
     def _answer_config(self, query: zenoh.Query) -> None:
         try:
@@ -104,7 +113,7 @@ class TruthChannel:
             log.warning("could not answer a config query: %s", exc)
 
     def close(self) -> None:
-        for entity in (self._queryable, self._publisher, self._status_publisher):
+        for entity in (self._queryable, self._matching, self._publisher, self._status_publisher):
             try:
                 entity.undeclare()
             except Exception:  # pragma: no cover - already closed with the session

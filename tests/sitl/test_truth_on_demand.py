@@ -1,0 +1,69 @@
+"""The server builds a truth/state sample only while a subscriber matches its key (a plain `tethersim
+up` at `--speed 0` has none: the mirror takes truth/status), and says so nowhere else: truth/status
+goes out either way with the rate a subscriber would get. Two real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import zenoh
+from sitl_helpers import free_port
+
+from sitl.zenoh_link import TruthChannel, session_config, truth_key
+
+
+def _wait(predicate, timeout: float = 20.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_truth_is_built_only_while_someone_subscribes_and_the_status_always_goes_out() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server = zenoh.open(session_config(listen=[endpoint]))
+    viewer = zenoh.open(session_config(connect=[endpoint]))
+    channel = TruthChannel(server, "drone1", lambda: "{}")
+    built: list[int] = []
+    truths: list[dict] = []
+    statuses: list[dict] = []
+    status_subscriber = viewer.declare_subscriber(
+        truth_key("drone1", "status"), lambda s: statuses.append(json.loads(s.payload.to_bytes())))
+
+    def offer(i: int) -> None:
+        def build() -> bytes:
+            built.append(i)
+            return json.dumps({"time": i}).encode()
+        channel.publish(build, ("lockstep", str(i // 50)),
+                        lambda rate: {"time": i, "truth_rate_hz": rate})
+        time.sleep(0.004)
+
+    try:
+        assert _wait(lambda: not channel.wanted)
+        for i in range(100):  # nobody takes truth/state
+            offer(i)
+        assert built == []
+        assert _wait(lambda: len(statuses) >= 2)  # the status went out regardless (a change at i = 50)
+        assert statuses[-1]["truth_rate_hz"] > 50  # the rate of the samples due, not of those built
+
+        truth_subscriber = viewer.declare_subscriber(
+            truth_key("drone1", "state"), lambda s: truths.append(json.loads(s.payload.to_bytes())))
+        assert _wait(lambda: channel.wanted), "the server never saw the subscriber"
+        for i in range(100, 200):
+            offer(i)
+        assert built == list(range(100, 200))
+        assert _wait(lambda: len(truths) == 100) and [t["time"] for t in truths] == built
+
+        truth_subscriber.undeclare()
+        assert _wait(lambda: not channel.wanted), "the server still builds for a subscriber that left"
+        for i in range(200, 250):
+            offer(i)
+        assert built == list(range(100, 200))
+    finally:
+        status_subscriber.undeclare()
+        channel.close()
+        viewer.close()
+        server.close()
