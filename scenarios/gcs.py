@@ -2,9 +2,9 @@
 
 It listens where the autopilot's GCS link sends, heartbeats as a GCS (type 6), sends commands
 (COMMAND_LONG / COMMAND_INT, PARAM_SET) and waits for their COMMAND_ACK / PARAM_VALUE, and writes
-every message in both directions to a telemetry log in MAVProxy's .tlog format (each packet
-preceded by a big-endian 64-bit microsecond wall-clock timestamp), which pymavlink's mavlogdump.py
-and MAVExplorer read.
+every message in both directions to a telemetry log in MAVProxy's .tlog format (each message
+preceded by a big-endian 64-bit microsecond wall-clock timestamp, as pymavlink's `mavfile.recv_msg`
+logs them; garbage is not logged), which pymavlink's mavlogdump.py and MAVExplorer read.
 
 Mode changes are put on the simulation's clock: the autopilot stamps most telemetry with
 time_boot_ms (simulated time since its first sensor frame) and sends it in a fixed order on that
@@ -148,9 +148,10 @@ class GroundStation:
                 return count
             except OSError:
                 return count
-            self._log(data)
             for msg in self.parser.parse_buffer(data) or []:
                 if msg.get_type() != "BAD_DATA":
+                    # a record per message, as pymavlink's mavfile logs them: a datagram may hold several
+                    self._log(bytes(msg.get_msgbuf()))
                     self._handle(msg)
                     count += 1
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -88,6 +89,25 @@ def test_the_flight_log_is_a_tlog_pymavlink_reads(two_hovers) -> None:
     assert {400, 22, 176} <= acks  # arm, takeoff, set mode (hold, land), all accepted
     assert 4 in modes  # AUTO (takeoff, loiter, land)
     assert log.timestamp > 1e9  # wall-clock stamps, as MAVProxy writes them
+    # and the file is a timestamp and one whole frame per record (the autopilot packs a step's messages
+    # into one datagram: the log splits them, as pymavlink's mavfile logs)
+    records = tlog_records(first / "flight.tlog")
+    assert len(records) == sum(kinds.values())
+    assert all(stamp > 1e15 for stamp, _ in records)
+
+
+def tlog_records(path: Path) -> list[tuple[int, bytes]]:
+    data = path.read_bytes()
+    records, i = [], 0
+    while i < len(data):
+        (stamp,) = struct.unpack_from(">Q", data, i)
+        i += 8
+        assert data[i] == 0xFD, f"byte {i}: not a MAVLink 2 frame after the record's timestamp"
+        end = i + 12 + data[i + 1] + (13 if data[i + 2] & mavutil.mavlink.MAVLINK_IFLAG_SIGNED else 0)
+        assert end <= len(data), f"the record at byte {i - 8} runs past the end"
+        records.append((stamp, data[i:end]))
+        i = end
+    return records
 
 
 @pytest.mark.integration
