@@ -4,7 +4,9 @@ Starts `tethersim up` (physics server, autopilot, MAVLink-to-Zenoh mirror; no da
 server) on free ports, arms and takes off to 5 m from a pymavlink ground station, then for
 `--seconds` of wall time reads the autopilot's own clock (ATTITUDE.time_boot_ms, the simulated time
 it has stepped through) in 1 s windows. The figure is the median window's ratio of simulated to
-wall time, with the machine's load average printed beside it (the machine is shared).
+wall time, with the machine's load average printed beside it (the machine is shared), and the
+physics server's frame timed alone just before and after (`frame_alone_us`): the host's speed in
+that minute, which moves the figure as much as any change to the code.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/full_stack.py [--seconds 20] [--speed 0]
         [--config FILE] [--links N] [--viewers] [--py-spy DIR] [--json FILE] [--strict]
@@ -70,6 +72,19 @@ def with_links(source: Path | None, links: int, tmp: Path) -> Path:
     out = tmp / "config.toml"
     out.write_text(text + f"\n[tether]\nlinks = {links}\n")
     return out
+
+
+def frame_alone_us() -> float:
+    """The physics server's frame alone (lockstep.py's frame cost: best of its repeats, no socket), in a
+    child process: how fast the host is in this minute. Its figure moves with the host (77.6 us at n =
+    20 in a fast minute of the tenth session, 150 - 170 us in slow ones), and the stack's with it."""
+    code = ("import sys; sys.path.insert(0, 'benchmarks'); import lockstep; "
+            "print(lockstep.server_frame_cost('field', frames=250, repeats=6))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    try:
+        return float(out.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        return math.nan
 
 
 def children(pid: int) -> list[int]:
@@ -170,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.links is not None:
         config = with_links(config, args.links, args.tmp)
     cmd, qgc = up_command(args, config)
+    reference_before = frame_alone_us()
     load_before = os.getloadavg()
     up = subprocess.Popen(cmd, cwd=ROOT, stdout=open(args.tmp / "up.out", "w"),
                           stderr=open(args.tmp / "up.log", "w"), start_new_session=True)
@@ -236,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         except subprocess.TimeoutExpired:
             os.killpg(up.pid, signal.SIGKILL)
     load_after = os.getloadavg()
+    reference_after = frame_alone_us()
     median = statistics.median(windows) if windows else math.nan
     floor = LOCKSTEP_FLOOR if args.speed == 0 else REALTIME_FLOOR * args.speed
     passed = median >= floor
@@ -245,6 +262,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  autopilot clock / wall: median of {len(windows)} 1 s windows {median:.2f}x "
           f"(min {min(windows, default=math.nan):.2f}, max {max(windows, default=math.nan):.2f}), "
           f"over the run {overall:.2f}x")
+    print(f"  the host in this minute: the server's frame alone (n = 20, no socket) "
+          f"{reference_before:.1f} us before, {reference_after:.1f} us after; at 10x a round trip has 400 us")
     print("  CPU per sensor frame (user + system, all threads): " + ", ".join(
         f"{name} {us:.0f} us" for name, us in cpu_per_frame_us.items())
         + f"; together {sum(cpu_per_frame_us.values()):.0f} us, which alone would allow "
@@ -268,7 +287,8 @@ def main(argv: list[str] | None = None) -> int:
             "windows": windows, "median": median, "cpu_per_frame_us": cpu_per_frame_us,
             "system_per_frame_us": system_per_frame_us, "ground_station_per_frame_us": gcs_cpu_per_frame_us,
             "overall": overall, "floor": floor, "passed": passed,
-            "load_before": load_before, "load_after": load_after}, indent=2))
+            "load_before": load_before, "load_after": load_after,
+            "frame_alone_us": [reference_before, reference_after]}, indent=2))
     if not args.keep:
         shutil.rmtree(args.tmp, ignore_errors=True)
     else:
