@@ -72,6 +72,15 @@ def _packed(messages: list, system: int, first_seq: int) -> list[bytes]:
     return out
 
 
+def _send_held(link: UdpLink | TcpLink, messages: list) -> list[bytes]:
+    """Hold the link and send `messages` (not released); their frames as pymavlink packs each alone."""
+    frames = _packed(messages, link.mav.srcSystem, link.mav.seq)
+    link.hold()
+    for msg in messages:
+        link.send(msg)
+    return frames
+
+
 def test_held_messages_go_to_each_address_in_datagrams_of_whole_frames() -> None:
     remote, peer = _sink(), _sink()
     link = UdpLink("test", ("127.0.0.1", 0), remote.getsockname(), system_id=3)
@@ -99,9 +108,7 @@ def test_held_messages_go_to_each_address_in_datagrams_of_whole_frames() -> None
         assert link.sent == 2 * 121
         link.send(messages[0])  # released: at once again
         assert len(_datagrams(remote)) == 1
-        link.hold()
-        for msg in messages[:3]:
-            link.send(msg)
+        _send_held(link, messages[:3])
         assert _datagrams(remote) == []  # held until the release
         link.release()
         assert len(_datagrams(remote)) == 1
@@ -119,10 +126,7 @@ def test_a_pymavlink_ground_station_reads_every_message_of_a_held_datagram() -> 
     link = UdpLink("test", ("127.0.0.1", 0), ("127.0.0.1", port), system_id=3)
     try:
         messages = _messages(60, seed=11)
-        frames = _packed(messages, 3, link.mav.seq)
-        link.hold()
-        for msg in messages:
-            link.send(msg)
+        frames = _send_held(link, messages)
         link.release()
         assert link.datagrams < 10
         received = []
@@ -142,11 +146,7 @@ def test_a_held_tcp_link_writes_once_at_the_release() -> None:
     accepted, address = server.accept()
     link = TcpLink(accepted, address, system_id=3)
     try:
-        messages = _messages(50, seed=3)
-        frames = _packed(messages, 3, link.mav.seq)
-        link.hold()
-        for msg in messages:
-            link.send(msg)
+        frames = _send_held(link, _messages(50, seed=3))
         client.setblocking(False)
         with pytest.raises(BlockingIOError):
             client.recv(65536)
