@@ -5,10 +5,11 @@ packet becomes a peer and receives the telemetry too, until it has been silent f
 Garbage never stops the link: the parser is in robust mode, and each call reads a bounded number of
 datagrams so that a flood cannot starve the control loop.
 
-The streams due in one sensor step go to each address in one datagram (`hold` ... `release`), as
+What one sensor step sends goes to each address in one datagram (`hold` ... `release`), as
 ArduPilot's UDP links pack theirs, where PX4 sends one message a datagram: every MAVLink parser reads
 a datagram as a stream of frames (MAVSDK's `MavlinkReceiver::parse_message`, pymavlink's `parse_char`
-buffer), and a send to a port costs more than framing the message (docs/protocols.md).
+buffer), and a send to a port costs more than framing the message (docs/autopilot.md, "The
+ground-station side").
 """
 
 from __future__ import annotations
