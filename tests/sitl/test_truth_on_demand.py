@@ -1,12 +1,14 @@
 """The server builds a truth/state sample only while a subscriber matches its key (a plain `tethersim
 up` at `--speed 0` has none: the mirror takes truth/status), and says so nowhere else: truth/status
-goes out either way with the rate a subscriber would get. Two real Zenoh sessions on loopback."""
+goes out either way with the rate a subscriber would get. Real Zenoh sessions on loopback: two peers,
+or two clients of a router."""
 
 from __future__ import annotations
 
 import json
 import time
 
+import pytest
 import zenoh
 from sitl_helpers import free_port
 
@@ -22,10 +24,25 @@ def _wait(predicate, timeout: float = 20.0) -> bool:
     return False
 
 
-def test_truth_is_built_only_while_someone_subscribes_and_the_status_always_goes_out() -> None:
+@pytest.fixture(params=["peers", "clients of a router"])
+def sessions(request):
+    """The server's session and a viewer's: peer to peer, or both clients of a Zenoh router (the
+    deployment docs/zenoh-router-client.json5 describes), where the subscriber is known through it."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    server = zenoh.open(session_config(listen=[endpoint]))
-    viewer = zenoh.open(session_config(connect=[endpoint]))
+    opened = []
+    if request.param == "peers":
+        opened.append(zenoh.open(session_config(listen=[endpoint])))
+        opened.append(zenoh.open(session_config(connect=[endpoint])))
+    else:
+        opened.append(zenoh.open(session_config(mode="router", listen=[endpoint])))
+        opened += [zenoh.open(session_config(mode="client", connect=[endpoint])) for _ in range(2)]
+    yield opened[-2], opened[-1]
+    for session in reversed(opened):
+        session.close()
+
+
+def test_truth_is_built_only_while_someone_subscribes_and_the_status_always_goes_out(sessions) -> None:
+    server, viewer = sessions
     channel = TruthChannel(server, "drone1", lambda: "{}")
     built: list[int] = []
     truths: list[dict] = []
@@ -65,5 +82,3 @@ def test_truth_is_built_only_while_someone_subscribes_and_the_status_always_goes
     finally:
         status_subscriber.undeclare()
         channel.close()
-        viewer.close()
-        server.close()
