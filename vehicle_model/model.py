@@ -31,6 +31,8 @@ def diverged(status: int, index: int, time: float) -> SimulationDiverged:
 
 
 _FLOAT = np.dtype(np.float64)  # numpy's one native float64 descriptor: `is` tests it in a step's time
+_OK = dynamics.OK
+_wrap = State.from_flat  # bound once: the classmethod's lookup is a tenth of model.step's own Python
 
 
 def _as_moment(moment: np.ndarray | None) -> np.ndarray:
@@ -150,30 +152,37 @@ class TetheredMulticopter:
         The wind is sampled once per step, at its midpoint. Raises SimulationDiverged when the new
         state is not finite.
         """
-        # The hot path of a user's loop: the kernel checks that dt, thrust and moment are finite (a
-        # BAD_INPUT status), so Python checks only what would make it read the wrong memory.
+        # The hot path of a user's loop (a microsecond of Python around 5 - 30 us of kernel): the kernel
+        # checks that dt, thrust and moment are finite (a BAD_INPUT status), so Python checks only what
+        # would make it read the wrong memory, and converts a number only when it is not a float.
         if type(moment) is not np.ndarray or moment.dtype is not _FLOAT or moment.shape != (3,):
             moment = _as_moment(moment)  # None among them
         y0 = s.flat
-        if y0.shape[0] != self._flat_size:
+        size = self._flat_size
+        if y0.shape[0] != size:
             raise self._unsteppable(s)
-        dt = float(dt)
-        out = np.empty(self._flat_size)
-        wind = self._steady_wind if self._steady_wind is not None else self.wind_at(s.time + 0.5 * dt)
+        if type(dt) is not float:
+            dt = float(dt)
+        if type(thrust) is not float:
+            thrust = float(thrust)
+        out = np.empty(size)
+        wind = self._steady_wind
+        if wind is None:
+            wind = self.wind_at(s.time + 0.5 * dt)
         if self._moving_base:  # the anchor follows its base at every stage
             status, index = dynamics.rk4_step_moving(
-                y0, dt, float(thrust), moment, wind, *self._constants,
+                y0, dt, thrust, moment, wind, *self._constants,
                 anchor_track(self.tether.base, s.time, dt), out)
         else:
-            status, index = dynamics.rk4_step(y0, dt, float(thrust), moment, wind, *self._constants, out,
+            status, index = dynamics.rk4_step(y0, dt, thrust, moment, wind, *self._constants, out,
                                               self._step_buffer)
         time = s.time + dt
-        if status != dynamics.OK:
+        if status != _OK:
             if status == dynamics.BAD_INPUT:
                 raise ValueError(f"step needs a finite dt > 0, thrust and 3-vector moment; got dt={dt!r}, "
                                  f"thrust={thrust!r}, moment={moment!r}")
             raise diverged(status, index, time)
-        return State.from_flat(out, self.links, time)
+        return _wrap(out, self.links, time)
 
     def _unsteppable(self, s: State) -> ValueError:
         """Why `step` refuses a state whose flat vector is not this model's size."""
