@@ -151,11 +151,12 @@ class GroundStation:
             for msg in self.parser.parse_buffer(data) or []:
                 if msg.get_type() != "BAD_DATA":
                     # a record per message, as pymavlink's mavfile logs them: a datagram may hold several
-                    self._log(bytes(msg.get_msgbuf()))
-                    self._handle(msg)
+                    packet = bytes(msg.get_msgbuf())
+                    self._log(packet)
+                    self._handle(msg, packet)
                     count += 1
 
-    def _handle(self, msg) -> None:
+    def _handle(self, msg, packet: bytes) -> None:
         self.received += 1
         kind = msg.get_type()
         if (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot:
@@ -164,7 +165,7 @@ class GroundStation:
         stamp = getattr(msg, "time_boot_ms", None)
         if stamp is not None:
             self.last_stamp_usec = self.first_frame_usec + int(stamp) * 1000
-        self.stamped.append((self.last_stamp_usec, time.time(), bytes(msg.get_msgbuf())))
+        self.stamped.append((self.last_stamp_usec, time.time(), packet))
         if kind == "HEARTBEAT":
             if stamp is None and self.last_stamp_usec == self._stamp_at_last_heartbeat:
                 self.keepalives += 1  # no stamped message since the last heartbeat: a wall-clock keep-alive

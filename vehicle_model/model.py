@@ -32,7 +32,7 @@ def diverged(status: int, index: int, time: float) -> SimulationDiverged:
 
 _FLOAT = np.dtype(np.float64)  # numpy's one native float64 descriptor: `is` tests it in a step's time
 _OK = dynamics.OK
-_wrap = State.from_flat  # bound once: the classmethod's lookup is a tenth of model.step's own Python
+_wrap = State.from_flat  # bound once, not looked up at every step
 
 
 def _as_moment(moment: np.ndarray | None) -> np.ndarray:

@@ -6,7 +6,9 @@ or two clients of a router."""
 from __future__ import annotations
 
 import json
+import sys
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -14,14 +16,12 @@ from sitl_helpers import free_port
 
 from sitl.zenoh_link import TruthChannel, session_config, truth_key
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "telemetry"))
+from telemetry_procs import wait_for
 
-def _wait(predicate, timeout: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return False
+
+def _wait(predicate) -> bool:
+    return bool(wait_for(predicate, 20.0, interval=0.01))
 
 
 @pytest.fixture(params=["peers", "clients of a router"])
