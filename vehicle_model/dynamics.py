@@ -44,18 +44,21 @@ def node_kinematics(r, v, Q, W, links, pos, vel):
 
 
 @njit(cache=True, inline="always")
-def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension, reeling,
+def solve_tensions(Q, W, links, inv_mass, force, shear, diag, upper, rhs, tension, reeling,
                    reel_accel, drum_compliance):
     """Tension t_i in every link from the tridiagonal system; Thomas algorithm, O(n).
 
     When `reeling`, the last link's length is l(t) and its condition reads
     q_n . (a_n - a_{n-1}) = l-ddot - l |w_n x q_n|^2 (docs/physics.md, section 8), with
     l-ddot = reel_accel + drum_compliance t_n: a drum turned by the tension (section 9).
+    `inv_mass` holds 1 / m_k of every node: a division costs several multiplications, and each
+    mass divides five terms of a row. The matrix is symmetric, so only its diagonal and the band
+    above it are formed: row i's entry left of the diagonal is row i-1's right of it.
     """
     n = Q.shape[0]
     for i in range(n):
-        m_in = node_mass[i]  # node i-1 in 1-based numbering: the inboard end of link i
-        m_out = node_mass[i + 1]
+        inv_in = inv_mass[i]  # node i-1 in 1-based numbering: the inboard end of link i
+        inv_out = inv_mass[i + 1]
         length = links[i, F.LINK_LENGTH]
         qx, qy, qz = Q[i, 0], Q[i, 1], Q[i, 2]
         wx, wy, wz = W[i, 0], W[i, 1], W[i, 2]
@@ -64,31 +67,31 @@ def solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs
         cz = wx * qy - wy * qx
         centripetal = length * (cx * cx + cy * cy + cz * cz)
         d = -centripetal
-        d -= (qx * force[i + 1, 0] + qy * force[i + 1, 1] + qz * force[i + 1, 2]) / m_out
-        d += (qx * force[i, 0] + qy * force[i, 1] + qz * force[i, 2]) / m_in
-        diag[i] = -(1.0 / m_out + 1.0 / m_in)
+        d -= (qx * force[i + 1, 0] + qy * force[i + 1, 1] + qz * force[i + 1, 2]) * inv_out
+        d += (qx * force[i, 0] + qy * force[i, 1] + qz * force[i, 2]) * inv_in
+        diag[i] = -(inv_out + inv_in)
         if i + 1 < n:
-            upper[i] = (qx * Q[i + 1, 0] + qy * Q[i + 1, 1] + qz * Q[i + 1, 2]) / m_out
-            d -= (qx * shear[i + 1, 0] + qy * shear[i + 1, 1] + qz * shear[i + 1, 2]) / m_out
+            upper[i] = (qx * Q[i + 1, 0] + qy * Q[i + 1, 1] + qz * Q[i + 1, 2]) * inv_out
+            d -= (qx * shear[i + 1, 0] + qy * shear[i + 1, 1] + qz * shear[i + 1, 2]) * inv_out
         else:
             upper[i] = 0.0
         if i > 0:
-            lower[i] = (qx * Q[i - 1, 0] + qy * Q[i - 1, 1] + qz * Q[i - 1, 2]) / m_in
-            d -= (qx * shear[i - 1, 0] + qy * shear[i - 1, 1] + qz * shear[i - 1, 2]) / m_in
-        else:
-            lower[i] = 0.0
+            d -= (qx * shear[i - 1, 0] + qy * shear[i - 1, 1] + qz * shear[i - 1, 2]) * inv_in
         rhs[i] = d
     if reeling:
         rhs[n - 1] += reel_accel
         diag[n - 1] -= drum_compliance
     # Forward elimination, back substitution (the matrix is negative definite: no pivoting needed).
+    # `diag` keeps each pivot's reciprocal: one division a row on the elimination's chain, none after.
+    if n > 0:
+        diag[0] = 1.0 / diag[0]
     for i in range(1, n):
-        ratio = lower[i] / diag[i - 1]
-        diag[i] -= ratio * upper[i - 1]
+        ratio = upper[i - 1] * diag[i - 1]
         rhs[i] -= ratio * rhs[i - 1]
+        diag[i] = 1.0 / (diag[i] - ratio * upper[i - 1])
     for i in range(n - 1, -1, -1):
         following = upper[i] * tension[i + 1] if i + 1 < n else 0.0
-        tension[i] = (rhs[i] - following) / diag[i]
+        tension[i] = (rhs[i] - following) * diag[i]
 
 
 # `rates` and `_rk4` are called, not inlined into their callers: numba's inlining copied (and re-typed)
@@ -111,9 +114,13 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
     out at `reel_rate` (m/s) with l-ddot = `reel_accel` + `drum_compliance` t_n (m/s^2); cable of
     `density` (kg/m) joins its inboard node at the drum's rim velocity (docs/physics.md, section 8).
     """
-    pos, vel, force, tau, shear, lower, diag, upper, rhs, polar, polar_rate, axis, body_moment, \
-        root_moment, scratch = work
+    pos, vel, force, tau, shear, diag, upper, rhs, polar, polar_rate, axis, body_moment, \
+        root_moment, scratch, inv_mass, inv_length = work
     n = Q.shape[0]
+    for k in range(n + 1):
+        inv_mass[k] = 1.0 / node_mass[k]
+    for i in range(n):
+        inv_length[i] = 1.0 / links[i, F.LINK_LENGTH]
     node_kinematics(r, v, Q, W, links, pos, vel)
     if reeling:  # the drum end moves away from node n-1 along q_n at the payout rate
         for a in range(3):
@@ -146,11 +153,11 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
     else:
         paper_joint_moments(Q, W, links, scal[F.PAPER_EPSILON], tau, polar, polar_rate, axis)
     for i in range(n):
-        inv_l = 1.0 / links[i, F.LINK_LENGTH]
+        inv_l = inv_length[i]
         shear[i, 0] = (Q[i, 1] * tau[i, 2] - Q[i, 2] * tau[i, 1]) * inv_l
         shear[i, 1] = (Q[i, 2] * tau[i, 0] - Q[i, 0] * tau[i, 2]) * inv_l
         shear[i, 2] = (Q[i, 0] * tau[i, 1] - Q[i, 1] * tau[i, 0]) * inv_l
-    solve_tensions(Q, W, links, node_mass, force, shear, lower, diag, upper, rhs, tension, reeling,
+    solve_tensions(Q, W, links, inv_mass, force, shear, diag, upper, rhs, tension, reeling,
                    reel_accel, drum_compliance)
     # Newton on every node: m_k a_k = F_k - P_k + P_{k+1}, with P_i = t_i q_i + s_i.
     for k in range(n + 1):
@@ -163,13 +170,13 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
             fx += tension[k] * Q[k, 0] + shear[k, 0]
             fy += tension[k] * Q[k, 1] + shear[k, 1]
             fz += tension[k] * Q[k, 2] + shear[k, 2]
-        inv_m = 1.0 / node_mass[k]
+        inv_m = inv_mass[k]
         accel[k, 0] = fx * inv_m
         accel[k, 1] = fy * inv_m
         accel[k, 2] = fz * inv_m
     # Link angular accelerations: dw_i/dt = q_i x (a_i - a_{i-1}) / l_i.
     for i in range(n):
-        inv_l = 1.0 / links[i, F.LINK_LENGTH]
+        inv_l = inv_length[i]
         ax = (accel[i + 1, 0] - accel[i, 0]) * inv_l
         ay = (accel[i + 1, 1] - accel[i, 1]) * inv_l
         az = (accel[i + 1, 2] - accel[i, 2]) * inv_l
@@ -202,14 +209,14 @@ def rates(r, v, R, omega, Q, W, thrust, moment, wind, links, node_mass, scal, J,
 @njit(cache=True, inline="always")
 def work_size(n):
     """Floats in the scratch of `rates` for n links (see `_carve_work`)."""
-    return 24 * n + 18
+    return 25 * n + 19
 
 
 @njit(cache=True, inline="always")
 def _carve_work(buffer, n):
     """The scratch arrays of `rates`, in the order it unpacks them, as views into one buffer of
-    work_size(n) floats: pos, vel, force (n+1, 3); tau, shear (n, 3); lower, diag, upper, rhs, polar,
-    polar_rate (n,); axis (n, 3); body_moment, root_moment, scratch (3,)."""
+    work_size(n) floats: pos, vel, force (n+1, 3); tau, shear (n, 3); diag, upper, rhs, polar,
+    polar_rate (n,); axis (n, 3); body_moment, root_moment, scratch (3,); inv_mass (n+1,), inv_length (n,)."""
     rows = 3 * (n + 1)
     pos = buffer[0:rows].reshape((n + 1, 3))
     vel = buffer[rows:2 * rows].reshape((n + 1, 3))
@@ -218,17 +225,18 @@ def _carve_work(buffer, n):
     tau = buffer[at:at + 3 * n].reshape((n, 3))
     shear = buffer[at + 3 * n:at + 6 * n].reshape((n, 3))
     at += 6 * n
-    lower = buffer[at:at + n]
-    diag = buffer[at + n:at + 2 * n]
-    upper = buffer[at + 2 * n:at + 3 * n]
-    rhs = buffer[at + 3 * n:at + 4 * n]
-    polar = buffer[at + 4 * n:at + 5 * n]
-    polar_rate = buffer[at + 5 * n:at + 6 * n]
-    at += 6 * n
+    diag = buffer[at:at + n]
+    upper = buffer[at + n:at + 2 * n]
+    rhs = buffer[at + 2 * n:at + 3 * n]
+    polar = buffer[at + 3 * n:at + 4 * n]
+    polar_rate = buffer[at + 4 * n:at + 5 * n]
+    at += 5 * n
     axis = buffer[at:at + 3 * n].reshape((n, 3))
     at += 3 * n
-    return (pos, vel, force, tau, shear, lower, diag, upper, rhs, polar, polar_rate, axis,
-            buffer[at:at + 3], buffer[at + 3:at + 6], buffer[at + 6:at + 9])
+    inverses = at + 9
+    return (pos, vel, force, tau, shear, diag, upper, rhs, polar, polar_rate, axis,
+            buffer[at:at + 3], buffer[at + 3:at + 6], buffer[at + 6:at + 9],
+            buffer[inverses:inverses + n + 1], buffer[inverses + n + 1:inverses + 2 * n + 1])
 
 
 @njit(cache=True)

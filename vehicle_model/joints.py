@@ -51,9 +51,10 @@ def _bend(ax, ay, az, bx, by, bz, k, c, dwx, dwy, dwz, out):
     cos_t = ax * bx + ay * by + az * bz
     if cos_t < _FOLD_COS:
         ratio = _FOLD_RHO + _FOLD_SLOPE * (cos_t - _FOLD_COS)
+    elif s < _SMALL_ANGLE:  # theta^2 = s^2 (1 + s^2 / 3 + ...): the series needs no arctangent
+        ratio = 1.0 + s * s / 6.0
     else:
-        theta = math.atan2(s, cos_t)
-        ratio = 1.0 + theta * theta / 6.0 if s < _SMALL_ANGLE else theta / s
+        ratio = math.atan2(s, cos_t) / s
     out[0] = -k * ratio * cx - c * dwx
     out[1] = -k * ratio * cy - c * dwy
     out[2] = -k * ratio * cz - c * dwz

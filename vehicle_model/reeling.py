@@ -316,7 +316,7 @@ def _restore_link_rates(Q: np.ndarray, lengths: np.ndarray, mass: np.ndarray, V:
     momenta = mass[:, None] * V
     zeros = np.zeros((n, 3))
     impulse = np.zeros(n)
-    dynamics.solve_tensions(Q, zeros, table, mass, momenta, zeros, np.zeros(n), np.zeros(n), np.zeros(n),
+    dynamics.solve_tensions(Q, zeros, table, 1.0 / mass, momenta, zeros, np.zeros(n), np.zeros(n),
                             np.zeros(n), impulse, True, float(rate), 0.0)
     pushes = impulse[:, None] * Q
     change = np.zeros_like(V)

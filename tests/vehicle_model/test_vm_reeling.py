@@ -259,13 +259,15 @@ def test_fourth_order_convergence_while_reeling() -> None:
 
 def test_fixed_length_model_is_bit_identical() -> None:
     """(1) The fixed-length path reproduces, bit for bit, the final state the code before the winch
-    computed for the convergence case (sha256 recorded then). (2) A reeling tether whose length does not
-    change steps exactly like the fixed-length model of the same cut, ground, anchor, drag and wind on."""
+    computed for the convergence case (sha256 recorded then, and again when the kernel came to multiply
+    by reciprocal masses and pivots instead of dividing, which moved that state by 1.6e-15 at most).
+    (2) A reeling tether whose length does not change steps exactly like the fixed-length model of the
+    same cut, ground, anchor, drag and wind on."""
     model, state, thrust, moment = convergence_case()
     for _ in range(500):
         state = model.step(state, 1e-3, thrust, moment)
     assert hashlib.sha256(state.flat.tobytes()).hexdigest() == \
-        "d82a44f5cc73759e93f73bee46920e044994407ec837f7a069a28c135386e2a7"
+        "96deec4df4948bc5f250233a525785275b871f3f9e224866ad9a5c8c44018be3"
 
     env = Environment(wind=Wind(mean=[2.0, 1.0, 0.0]))
     winch = _winch(environment=env, anchor=(1.5, 0.5, 0.0))
