@@ -175,11 +175,22 @@ def lagged_speeds(commands, speeds, alpha, alpha_down):
 
 @njit(cache=True)
 def rotor_wrench(speeds, max_thrust, health, allocation):
-    """[f, Mx, My, Mz] from the rotor speeds: allocation @ (max_thrust health speed^2)."""
-    thrusts = np.empty(speeds.shape[0])
-    for i in range(speeds.shape[0]):
+    """[f, Mx, My, Mz] from the rotor speeds: allocation @ (max_thrust health speed^2).
+
+    The product is a plain loop, not BLAS: a 4 x n gemv costs less than the call into BLAS, and a
+    kernel that calls BLAS makes every process that loads it import scipy.linalg (0.2 s).
+    """
+    rotors = speeds.shape[0]
+    thrusts = np.empty(rotors)
+    for i in range(rotors):
         thrusts[i] = max_thrust * health[i] * (speeds[i] * speeds[i])
-    return np.dot(allocation, thrusts)  # BLAS gemv, as numpy's @ (the same sums, bit for bit)
+    out = np.empty(allocation.shape[0])
+    for row in range(allocation.shape[0]):
+        acc = 0.0
+        for i in range(rotors):
+            acc += allocation[row, i] * thrusts[i]
+        out[row] = acc
+    return out
 
 
 def commands_for_thrusts(thrusts: np.ndarray, max_thrust: float) -> np.ndarray:

@@ -2,8 +2,9 @@
 the loop it replaced: per step, the rotor lag, the rotor wrench, then model.step.
 
 The reference loop below is written with numpy as Rotors was before the frame step (fmax/minimum
-saturation, np.where for the slow-down lag, allocation @ thrusts), so the compiled rotor model is
-checked against that arithmetic too, not against itself.
+saturation, np.where for the slow-down lag), and the wrench as allocation times thrusts summed rotor by
+rotor in Python floats (the kernel's order: numpy's @ goes through BLAS, whose sums may differ in the
+last bit), so the compiled rotor model is checked against that arithmetic too, not against itself.
 """
 
 from __future__ import annotations
@@ -18,6 +19,17 @@ from vehicle_model.model import SimulationDiverged
 from vehicle_model.wind import Turbulence, Wind
 
 
+def allocation_times(allocation: np.ndarray, thrusts: np.ndarray) -> np.ndarray:
+    """allocation @ thrusts, each row summed from 0.0 in rotor order."""
+    out = []
+    for row in allocation.tolist():
+        acc = 0.0
+        for a, t in zip(row, thrusts.tolist(), strict=True):
+            acc += a * t
+        out.append(acc)
+    return np.array(out)
+
+
 def reference_frame(model, s, dt, steps, r: rotors.Rotors, commands):
     """The pre-frame-step loop, in numpy; returns the state, speeds, thrust and moment."""
     p = r.params
@@ -30,7 +42,7 @@ def reference_frame(model, s, dt, steps, r: rotors.Rotors, commands):
         u = np.minimum(np.fmax(np.asarray(commands, dtype=float), 0.0), 1.0)
         change = u - speeds
         speeds = speeds + (alpha * change if down is None else np.where(change > 0.0, alpha, down) * change)
-        w = allocation @ (p.max_thrust * health * speeds**2)
+        w = allocation_times(allocation, p.max_thrust * health * speeds**2)
         thrust, moment = float(w[0]), w[1:4].copy()
         s = model.step(s, dt, thrust, moment)
     return s, speeds, thrust, moment
@@ -75,7 +87,8 @@ def test_rotors_step_and_wrench_match_the_numpy_formulas_bit_for_bit() -> None:
     expected = speeds + np.where(u - speeds > 0.0, alpha, down) * (u - speeds)
     assert r.speeds.tobytes() == expected.tobytes()
     thrust, moment = r.wrench()
-    w = rotors.allocation_matrix(r.frame, r.params.torque_coefficient) @ (r.params.max_thrust * expected**2)
+    w = allocation_times(rotors.allocation_matrix(r.frame, r.params.torque_coefficient),
+                         r.params.max_thrust * expected**2)
     assert thrust == float(w[0]) and moment.tobytes() == w[1:4].tobytes()
 
 
