@@ -213,7 +213,7 @@ def _can_fork() -> bool:
     return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
 
 
-def _local(jobs: list[Job], workers: int) -> Iterable[dict[str, Any]]:
+def _local(jobs: list[Job], workers: int, figures_elsewhere: bool = False) -> Iterable[dict[str, Any]]:
     if workers == 1:
         for job in jobs:
             yield run_job(job)
@@ -229,8 +229,9 @@ def _local(jobs: list[Job], workers: int) -> Iterable[dict[str, Any]]:
     )
     try:
         results = pool.imap_unordered(run_job, jobs)
-        # matplotlib for the sweep's figures, imported while the workers run rather than after them
-        from scenarios import plots  # noqa: F401
+        if not figures_elsewhere:
+            # matplotlib for the sweep's figures, imported while the workers run rather than after them
+            from scenarios import plots  # noqa: F401
 
         yield from results
         pool.close()
@@ -255,6 +256,56 @@ def _figures_in_parallel(parameters: list[str], rows: list[dict], metrics: list[
     with context.Pool(processes=min(workers, max(1, len(metrics))), initializer=_figure_worker_init) as pool:
         per_metric = pool.map(_one_figure, [(parameters, rows, metric, out) for metric in metrics])
     return [path for paths in per_metric for path in paths]
+
+
+class FigureServer:
+    """A process that draws the sweep's figures, started before the kernels load.
+
+    This process loads the kernels alone before it forks the run workers (about half a second, the
+    other core idle); matplotlib's import takes as long and was made here later, while the workers
+    ran, on a core they needed. The server imports it in that idle half second instead, then waits
+    for the rows and draws one metric per task on `workers` processes forked from itself. It is a
+    plain forked process (no threads here), so the run workers are still forked from one thread.
+    """
+
+    def __init__(self, workers: int) -> None:
+        context = multiprocessing.get_context("fork")
+        self._conn, theirs = context.Pipe()
+        self._process = context.Process(target=_serve_figures, args=(theirs, self._conn, workers),
+                                        name="sweep-figures")
+        self._process.start()
+        theirs.close()
+
+    def draw(self, parameters: list[str], rows: list[dict], metrics: list[str], out: Path) -> list[Path]:
+        """sweep_figures' files, in its order; the server's error if drawing failed there."""
+        self._conn.send((parameters, rows, metrics, out))
+        kind, value = self._conn.recv()
+        if kind == "error":
+            raise RuntimeError(f"drawing the sweep's figures failed: {value}")
+        return value
+
+    def close(self) -> None:
+        """End the server (at once if it still waits for rows) and reap it."""
+        self._conn.close()  # a server waiting for rows reads end-of-file and exits
+        self._process.join(timeout=10)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join()
+
+
+def _serve_figures(conn: Any, sweep_end: Any, workers: int) -> None:
+    sweep_end.close()  # the sweep's end of the pipe, inherited: closed, so that its close reads as EOF
+    _figure_worker_init()
+    from scenarios import plots  # noqa: F401  (the point of starting early)
+
+    try:
+        parameters, rows, metrics, out = conn.recv()
+    except EOFError:  # the sweep ended without rows, or was stopped
+        return
+    try:
+        conn.send(("paths", _figures_in_parallel(parameters, rows, metrics, out, workers)))
+    except Exception as exc:  # the sweep's caller hears of it rather than losing the process silently
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
 
 
 def _dask(jobs: list[Job], address: str) -> Iterable[dict[str, Any]]:
@@ -309,12 +360,25 @@ def run_sweep(
     outcome = SweepOutcome(out, len(jobs), results=out / "results.csv")
     columns = header(parameters, scenario)
     bar = ProgressBar(len(jobs), progress)
+    # Several local workers forked from this process: the figures are drawn by a server started now
+    server = FigureServer(workers) if workers > 1 and not dask_address and _can_fork() else None
+    try:
+        _run_and_draw(outcome, jobs, columns, parameters, scenario, workers, dask_address, bar, server)
+    finally:
+        if server is not None:
+            server.close()
+    return outcome
+
+
+def _run_and_draw(outcome: SweepOutcome, jobs: list[Job], columns: list[str], parameters: list[str],
+                  scenario: Scenario, workers: int, dask_address: str | None, bar: ProgressBar,
+                  server: FigureServer | None) -> None:
     started = time.monotonic()
     with open(outcome.results, "w", encoding="utf-8", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore", restval="")
         writer.writeheader()
         handle.flush()
-        source = _dask(jobs, dask_address) if dask_address else _local(jobs, workers)
+        source = _dask(jobs, dask_address) if dask_address else _local(jobs, workers, server is not None)
         bar.update(0, 0)
         try:
             for row in source:
@@ -335,15 +399,14 @@ def run_sweep(
                     outcome.interrupted = True
     outcome.wall_s = time.monotonic() - started
     if outcome.rows:
-        from scenarios import plots as figures
-
         metrics = [*judge.criterion_names(scenario.criteria), *PLOTTED_METRICS]
         ordered = sorted(outcome.rows, key=lambda r: r["run"])
-        if workers > 1 and not dask_address and _can_fork():
-            outcome.figures = _figures_in_parallel(parameters, ordered, metrics, out, workers)
+        if server is not None:
+            outcome.figures = server.draw(parameters, ordered, metrics, outcome.out_dir)
         else:
-            outcome.figures = figures.sweep_figures(parameters, ordered, metrics, out)
-    return outcome
+            from scenarios import plots as figures
+
+            outcome.figures = figures.sweep_figures(parameters, ordered, metrics, outcome.out_dir)
 
 
 def _csv(value: Any) -> Any:

@@ -172,7 +172,8 @@ can_fork = sweep._can_fork
 sweep._can_fork = lambda: forked.append(can_fork()) or forked[-1]
 out = sweep.run_sweep(Scenario.from_dict(json.loads(sys.argv[1])), sweep.parse_settings([sys.argv[2]]),
                       Path(sys.argv[3]), workers=2, progress=False)
-print(json.dumps({"forked": forked, "figures": [str(p) for p in out.figures]}))
+print(json.dumps({"forked": forked, "figures": [str(p) for p in out.figures],
+                  "matplotlib_here": "matplotlib" in sys.modules}))
 """
 
 
@@ -189,13 +190,44 @@ def test_warm_workers_give_the_rows_and_figures_of_a_serial_sweep(tmp_path: Path
     done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     child = json.loads(done.stdout.strip().splitlines()[-1])
-    assert child["forked"] == [True, True]  # the runs' pool and the figures' pool
+    assert child["forked"] == [True, True]  # the figures' server, then the runs' pool
+    assert child["matplotlib_here"] is False  # the server drew the figures: the sweep never imported it
     pool_figures = [Path(p) for p in child["figures"]]
     serial, pool = _rows(tmp_path / "serial" / "results.csv"), _rows(tmp_path / "pool" / "results.csv")
     assert len(serial) == 3 and _volatile_free(pool) == _volatile_free(serial)
     assert [p.name for p in pool_figures] == [p.name for p in serial_out.figures]
     assert serial_out.figures and all(
         a.read_bytes() == b.read_bytes() for a, b in zip(serial_out.figures, pool_figures, strict=True))
+
+
+FIGURE_SERVER = """
+import json, sys
+from pathlib import Path
+from scenarios.sweep import FigureServer
+
+out = Path(sys.argv[1])
+idle = FigureServer(2)
+idle.close()  # never handed rows (an interrupted sweep): it ends at once, cleanly
+report = {"idle_exit": idle._process.exitcode}
+failing = FigureServer(2)
+try:
+    rows = [{"run": 0, "x": 1.0, "m": 2.0}, {"run": 1, "x": 2.0, "m": 3.0}]
+    failing.draw(["x"], rows, ["m"], out / "missing")
+except RuntimeError as exc:
+    report["error"] = str(exc)
+failing.close()
+report["failing_exit"] = failing._process.exitcode
+print(json.dumps(report))
+"""
+
+
+def test_the_figure_server_ends_without_rows_and_reports_a_failed_drawing(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-c", FIGURE_SERVER, str(tmp_path)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    assert report["idle_exit"] == 0 and report["failing_exit"] == 0
+    assert "drawing the sweep's figures failed" in report["error"] and "missing" in report["error"]
 
 
 def test_a_process_with_another_thread_is_not_forked() -> None:
