@@ -61,6 +61,7 @@ MIN_ITERATIONS = 5
 RATIO_FLOORS = ((20, 5.0), (100, 50.0), (20, 10.0), (100, 100.0))
 SCALING_PAIR = (50, 200)
 SCALING_CEILING = 4.5
+BEND_RAD = 0.05  # BentTetherLoop: the angle at every joint
 
 
 # ----------------------------------------------------------------------------- models under test
@@ -175,6 +176,22 @@ class TetherLoop:
         for _ in range(count):
             s = step(s, DT, f, M)
         self.state = s
+
+
+class BentTetherLoop(TetherLoop):
+    """The same loop from a tether bent into an arc, BEND_RAD at every joint, let go to swing.
+
+    The hanging chain's joints are straight, where the bending law's theta / sin(theta) is a series;
+    a bent joint takes an arctangent, so this is what a step costs in flight (not a floor: MuJoCo's
+    chain is timed hanging)."""
+
+    def __init__(self, model: TetheredMulticopter) -> None:
+        super().__init__(model)
+        s = self.state
+        angles = BEND_RAD * np.arange(1, model.links + 1)
+        links = np.column_stack([np.sin(angles), np.zeros_like(angles), np.cos(angles)])  # NED, down + z
+        self.state = State(s.position, s.velocity, s.attitude, s.body_rates, links, np.zeros_like(links),
+                           s.time)
 
 
 class MujocoLoop:
@@ -369,21 +386,26 @@ class Row:
     ratio: float  # MuJoCo / tethersim (default environment)
     ratio_bare: float
     detail: dict = field(default_factory=dict)
+    tethersim_bent_us: float = math.nan  # the default environment, every joint bent (BentTetherLoop)
 
 
 def run_case(links: int, target_seconds: float, repeats: int) -> Row:
     default = TetherLoop(tether_model(links, Environment()))
     bare = TetherLoop(tether_model(links, bare_environment()))
+    bent = BentTetherLoop(tether_model(links, Environment()))
     mj = MujocoLoop(links)
-    timings = measure_together({"default": default, "bare": bare, "mujoco": mj}, target_seconds, repeats)
+    timings = measure_together({"default": default, "bare": bare, "bent": bent, "mujoco": mj}, target_seconds,
+                               repeats)
     detail = {
         "tethersim_default": {**asdict(timings["default"]), "hanging": tether_hanging_error(default)},
         "tethersim_bare": {**asdict(timings["bare"]), "hanging": tether_hanging_error(bare)},
         "mujoco": {**asdict(timings["mujoco"]), "nv": int(mj.model.nv), "hanging": mujoco_hanging_error(mj)},
+        "tethersim_bent": {**asdict(timings["bent"]), "finite": bool(np.all(np.isfinite(bent.state.flat)))},
     }
     t_default, t_bare, t_mujoco = (timings[k].median_us for k in ("default", "bare", "mujoco"))
     log.info("n = %d: tethersim %.1f us (bare %.1f us), MuJoCo %.1f us", links, t_default, t_bare, t_mujoco)
-    return Row(links, t_default, t_bare, t_mujoco, t_mujoco / t_default, t_mujoco / t_bare, detail)
+    return Row(links, t_default, t_bare, t_mujoco, t_mujoco / t_default, t_mujoco / t_bare, detail,
+               timings["bent"].median_us)
 
 
 def checks(rows: list[Row]) -> list[dict]:
@@ -413,11 +435,12 @@ def environment_info() -> dict:
 
 def format_table(rows: list[Row]) -> str:
     head = (f"{'n':>5} {'tethersim us':>13} {'bare us':>10} {'MuJoCo us':>11} {'MuJoCo/ts':>10} "
-            f"{'MuJoCo/bare':>12}")
+            f"{'MuJoCo/bare':>12} {'bent us':>8}")
     lines = [head, "-" * len(head)]
     for r in rows:
         lines.append(f"{r.links:>5} {r.tethersim_default_us:>13.2f} {r.tethersim_bare_us:>10.2f} "
-                     f"{r.mujoco_us:>11.1f} {r.ratio:>10.1f} {r.ratio_bare:>12.1f}")
+                     f"{r.mujoco_us:>11.1f} {r.ratio:>10.1f} {r.ratio_bare:>12.1f} "
+                     f"{r.tethersim_bent_us:>8.2f}")
     return "\n".join(lines)
 
 
@@ -488,6 +511,8 @@ def format_report(doc: dict) -> str:
         "tethersim: default environment (drag on, ground present, hanging 100 m up under hover thrust);",
         f"bare: air_density=0, ground_contact=False. MuJoCo: the bare chain, node inertia {NODE_INERTIA:g} "
         "kg m^2.",
+        f"bent: the default tether bent {BEND_RAD:g} rad at every joint and let go (a step in flight: a bent "
+        "joint takes an arctangent, a straight one a series; not a floor).",
         "",
         format_table(rows),
         "",
