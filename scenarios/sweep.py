@@ -278,8 +278,11 @@ class FigureServer:
 
     def draw(self, parameters: list[str], rows: list[dict], metrics: list[str], out: Path) -> list[Path]:
         """sweep_figures' files, in its order; the server's error if drawing failed there."""
-        self._conn.send((parameters, rows, metrics, out))
-        kind, value = self._conn.recv()
+        try:
+            self._conn.send((parameters, rows, metrics, out))
+            kind, value = self._conn.recv()
+        except (EOFError, BrokenPipeError):
+            kind, value = "error", f"the figure server ended (exit code {self._process.exitcode})"
         if kind == "error":
             raise RuntimeError(f"drawing the sweep's figures failed: {value}")
         return value

@@ -217,17 +217,26 @@ except RuntimeError as exc:
     report["error"] = str(exc)
 failing.close()
 report["failing_exit"] = failing._process.exitcode
+dead = FigureServer(2)
+dead._process.kill()
+dead._process.join()
+try:
+    dead.draw(["x"], rows, ["m"], out)
+except RuntimeError as exc:
+    report["dead"] = str(exc)
+dead.close()
 print(json.dumps(report))
 """
 
 
-def test_the_figure_server_ends_without_rows_and_reports_a_failed_drawing(tmp_path: Path) -> None:
+def test_the_figure_server_ends_without_rows_and_reports_a_failed_or_lost_drawing(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-c", FIGURE_SERVER, str(tmp_path)], cwd=ROOT, capture_output=True,
                           text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     report = json.loads(done.stdout.strip().splitlines()[-1])
     assert report["idle_exit"] == 0 and report["failing_exit"] == 0
     assert "drawing the sweep's figures failed" in report["error"] and "missing" in report["error"]
+    assert "the figure server ended" in report["dead"]  # a server killed before the rows: said, not hung
 
 
 def test_a_process_with_another_thread_is_not_forked() -> None:
