@@ -39,6 +39,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "autopilot"))
+import host_cpu  # noqa: E402  (beside this script)
 from stack_procs import Gcs, free_port_block  # noqa: E402
 
 LOCKSTEP_FLOOR = 10.0
@@ -214,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         cpu_start = {name: cpu_times(pid) for name, pid in pids.items()}
         threads_start = {name: thread_ticks(pid) for name, pid in pids.items()}
         gcs_cpu_start = cpu_times(os.getpid())
+        machine_start = host_cpu.snapshot()
         first = gcs.recv(("ATTITUDE",), timeout=10.0)
         assert first is not None, "no ATTITUDE from the autopilot"
         mark_wall, mark_sim = time.monotonic(), first.time_boot_ms * 1e-3
@@ -231,6 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         frames = (mark_sim - start_sim) * FRAME_HZ
         cpu_end = {name: cpu_times(pid) for name, pid in pids.items()}
         gcs_cpu_end = cpu_times(os.getpid())
+        machine = host_cpu.shares(machine_start, host_cpu.snapshot())
         tick_us = 1e6 / os.sysconf("SC_CLK_TCK")
         threads_per_frame_us = {
             name: {thread: (ticks - threads_start[name].get(thread, 0)) * tick_us / frames
@@ -264,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
           f"over the run {overall:.2f}x")
     print(f"  the host in this minute: the server's frame alone (n = 20, no socket) "
           f"{reference_before:.1f} us before, {reference_after:.1f} us after; at 10x a round trip has 400 us")
+    if machine is not None:
+        print(f"  {host_cpu.describe(machine)}")
     print("  CPU per sensor frame (user + system, all threads): " + ", ".join(
         f"{name} {us:.0f} us" for name, us in cpu_per_frame_us.items())
         + f"; together {sum(cpu_per_frame_us.values()):.0f} us, which alone would allow "
@@ -288,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
             "system_per_frame_us": system_per_frame_us, "ground_station_per_frame_us": gcs_cpu_per_frame_us,
             "overall": overall, "floor": floor, "passed": passed,
             "load_before": load_before, "load_after": load_after,
-            "frame_alone_us": [reference_before, reference_after]}, indent=2))
+            "frame_alone_us": [reference_before, reference_after], "machine_cpu_percent": machine}, indent=2))
     if not args.keep:
         shutil.rmtree(args.tmp, ignore_errors=True)
     else:

@@ -33,6 +33,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import host_cpu
+
 ROOT = Path(__file__).resolve().parents[1]
 LIBRARY = ROOT / "scenarios" / "library"
 FLOOR_2_WORKERS = 1.8
@@ -104,6 +106,7 @@ def main() -> int:
           f"load average {os.getloadavg()[0]:.2f} before")
     walls: dict[int, list[float]] = {w: [] for w in workers_list}
     cpus: dict[int, list[float]] = {w: [] for w in workers_list}
+    steals: dict[int, list[float]] = {w: [] for w in workers_list}  # the host's share during each sweep
     agree = True
     reference: list[dict[str, str]] | None = None
     ceilings: list[float] = []
@@ -113,7 +116,11 @@ def main() -> int:
             out = base / f"workers_{workers}_{repeat}"
             argv = [sys.executable, __file__, "--child", str(workers), "--runs", str(args.runs),
                     "--out", str(out)]
+            machine_start = host_cpu.snapshot()
             done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, check=True)
+            machine = host_cpu.shares(machine_start, host_cpu.snapshot())
+            if machine is not None:
+                steals[workers].append(machine["steal"])
             figures = json.loads(done.stdout.strip().splitlines()[-1])
             walls[workers].append(figures["wall"])
             cpus[workers].append(figures["cpu"])
@@ -131,7 +138,9 @@ def main() -> int:
         wall = statistics.median(walls[workers])
         print(f"  {workers} worker{'s' if workers > 1 else ' '}: {wall:6.2f} s wall "
               f"({wall / args.runs:.2f} s a run; repeats {', '.join(f'{w:.2f}' for w in walls[workers])}), "
-              f"speed-up x{one / wall:.2f}; CPU {statistics.median(cpus[workers]):.2f} s")
+              f"speed-up x{one / wall:.2f}; CPU {statistics.median(cpus[workers]):.2f} s"
+              + (f"; the host's share (steal) {', '.join(f'{x:.1f}' for x in steals[workers])} %"
+                 if steals[workers] else ""))
         if workers == 2:
             below = ceiling < FLOOR_2_WORKERS
             print(f"  2 workers' speed-up against the machine's ceiling: {one / wall / ceiling:.2f}"

@@ -34,6 +34,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import host_cpu  # noqa: E402  (beside this script)
+
 from scenarios.ports import free_port  # noqa: E402
 from sitl.config import ZenohConfig  # noqa: E402
 from sitl.zenoh_link import TruthChannel, open_session  # noqa: E402
@@ -215,9 +217,11 @@ def measure(endpoint: str, rate: float, duration: float, warmup: float, attach: 
             arrivals.clear()
         t0 = time.time()
         cpu0 = [cpu_seconds(p.pid) for p in procs] + [time.process_time()]
+        machine0 = host_cpu.snapshot()
         time.sleep(duration)
         t1 = time.time()
         cpu1 = [cpu_seconds(p.pid) for p in procs] + [time.process_time()]
+        machine = host_cpu.shares(machine0, host_cpu.snapshot())
         with lock:
             window = list(arrivals)
         subscriber.undeclare()
@@ -247,6 +251,7 @@ def measure(endpoint: str, rate: float, duration: float, warmup: float, attach: 
                                   "max": lateness[-1] if lateness else math.nan},
         "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count(),
         "attached": ATTACHED if attach else [],
+        "machine_cpu_percent": machine,
     }
 
 
@@ -300,6 +305,8 @@ def main() -> int:
     print(f"attached: {', '.join(result['attached']) or 'nothing else'}; publisher writes with {args.writer}")
     print("CPU in the window (% of one core): " + ", ".join(f"{name} {pct:.1f}"
                                                            for name, pct in result["cpu_percent"].items()))
+    if result["machine_cpu_percent"] is not None:
+        print(host_cpu.describe(result["machine_cpu_percent"]))
     print(f"floor (the requested rate, none lost, p99 < {FLOOR_P99_MS:g} ms): {'met' if ok else 'NOT met'}")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")

@@ -28,6 +28,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
+import host_cpu
 import mujoco
 import numba
 import numpy as np
@@ -483,6 +484,7 @@ def hanging_failures(rows: list[Row]) -> list[str]:
 def collect(links: tuple[int, ...], seconds: float, repeats: int) -> dict:
     """Every measurement of one run, as plain data (what --json writes)."""
     info = environment_info()
+    machine_start = host_cpu.snapshot()
     log.info("warming up (numba loads its cache or compiles)")
     try:
         cost_breakdown(min(links), 0.001, 1)
@@ -494,6 +496,7 @@ def collect(links: tuple[int, ...], seconds: float, repeats: int) -> dict:
     breakdown = {"error": split_error} if split_error else cost_breakdown(min(links), seconds, repeats)
     swing = swing_comparison()
     info["load_average_1min_end"] = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
+    info["machine_cpu_percent"] = host_cpu.shares(machine_start, host_cpu.snapshot())
     return {"environment": info, "seconds_per_repeat": seconds, "repeats": repeats,
             "rows": [asdict(r) for r in rows], "checks": checks(rows), "breakdown": breakdown,
             "swing": swing, "hanging_failures": hanging_failures(rows)}
@@ -508,6 +511,7 @@ def format_report(doc: dict) -> str:
         f"python {info['python']}, numpy {info['numpy']}, numba {info['numba']}, mujoco {info['mujoco']}, "
         f"{info['cpus']} CPUs, 1-min load {info['load_average_1min']} at start, "
         f"{info['load_average_1min_end']} at end",
+        *([host_cpu.describe(info["machine_cpu_percent"])] if info.get("machine_cpu_percent") else []),
         "tethersim: default environment (drag on, ground present, hanging 100 m up under hover thrust);",
         f"bare: air_density=0, ground_contact=False. MuJoCo: the bare chain, node inertia {NODE_INERTIA:g} "
         "kg m^2.",
