@@ -13,6 +13,9 @@ own tables (field order on the wire, array lengths, CRC extra), so no layout is 
   bad bytes, a signed or unknown message, MAVLink 1) goes to pymavlink's own parser, in order.
 
 tests/sitl/test_mavlink_wire.py checks both against pymavlink byte for byte and field for field.
+
+The package is what the simulator link's two ends share: this framing, how each waits for the other
+(`spin_wait`), and what numba loads when either process starts (`numba_start`).
 """
 
 from __future__ import annotations

@@ -1,10 +1,8 @@
 """Dynamics of a tethered multicopter: rigid body plus a chain of n rigid links (docs/physics.md)."""
 
 from vehicle_model.kernel_cache import invalidate_stale_cache
-from vehicle_model.numba_start import import_numba_arrays_without_scipy
 
 invalidate_stale_cache()  # before the compiled kernels are imported
-import_numba_arrays_without_scipy()
 
 # ruff: noqa: E402
 

@@ -1,12 +1,16 @@
-"""What numba loads in a process before its first kernel: everything but SciPy's BLAS.
+"""What numba loads in the simulator's and the autopilot's processes before their first kernel:
+everything but SciPy's BLAS.
 
 The first kernel a process loads makes numba import its array functions, and that module asks at
-import whether BLAS is there by importing `scipy.linalg`: 0.2 s of the 0.6 s a process spends loading
-the kernels from the cache (benchmarks/README.md, the sweep). The answer only picks how numba's
-compiled `np.correlate` and `np.convolve` take an inner product; no kernel of this project calls
-either, or BLAS at all. So that module is imported here with the probe answering "no BLAS", and the
-probe is put back at once: code that does call BLAS (`np.dot` in an njit function) still imports
-SciPy when it is typed, as before.
+import whether BLAS is there by importing `scipy.linalg`: 0.2 s of the 0.45 - 0.6 s a process spends
+loading its kernels from the cache (benchmarks/README.md, tether_step.py, thirteenth session). The
+answer only picks how numba's compiled `np.correlate` and `np.convolve` take an inner product; no
+kernel of this project calls either, or BLAS at all. So that module is imported here with the probe
+answering "no BLAS", and the probe is put back at once: code that does call BLAS (`np.dot` in an
+njit function) still imports SciPy when it is typed, as before.
+
+`sitl` and `autopilot_bridge` call it when they are imported (the scenario runner and the sweep import
+both before their first kernel); the physics package itself leaves the process as it finds it.
 """
 
 from __future__ import annotations
