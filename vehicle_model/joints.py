@@ -14,7 +14,7 @@ from numba import njit
 
 from vehicle_model.forces import LINK_DAMPING, LINK_STIFFNESS
 
-# Below this sin(theta), theta/sin(theta) is evaluated by its series 1 + theta^2/6 (exact to round-off).
+# Below this sin(theta) = s, theta/sin(theta) is evaluated by its series 1 + s^2/6 (exact to round-off).
 _SMALL_ANGLE = 1e-4
 
 # The bending law is 0.5 k theta^2 up to FOLD_ONSET; beyond it the factor rho = theta / sin(theta) of
