@@ -9,8 +9,10 @@ kernel of this project calls either, or BLAS at all. So that module is imported 
 answering "no BLAS", and the probe is put back at once: code that does call BLAS (`np.dot` in an
 njit function) still imports SciPy when it is typed, as before.
 
-`sitl` and `autopilot_bridge` call it when they are imported (the scenario runner and the sweep import
-both before their first kernel); the physics package itself leaves the process as it finds it.
+`autopilot_bridge` calls it when it is imported, `sitl.world` (the physics server's world) likewise;
+the scenario runner and the sweep import both before their first kernel. The physics package itself
+leaves the process as it finds it, and `sitl`'s own `__init__` does not call it: a telemetry machine
+imports `sitl` and never numba.
 """
 
 from __future__ import annotations

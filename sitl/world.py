@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from mavlink_wire.numba_start import import_numba_arrays_without_scipy
 from sitl import faults
 from sitl.config import SimConfig, TetherConfig, WindConfig
 from sitl.sensors import derived_seed
@@ -29,6 +30,10 @@ from vehicle_model import (
     rotors,
 )
 from vehicle_model.base_motion import BaseMotion, SeaState, Ship, Truck
+
+# The physics server's first kernel loads from here: numba without SciPy's BLAS probe first (not in
+# sitl's __init__: a telemetry machine imports sitl and never numba).
+import_numba_arrays_without_scipy()
 
 
 def vehicle_params(config: SimConfig) -> VehicleParams:

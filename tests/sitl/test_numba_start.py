@@ -12,8 +12,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 LOADS = {
-    # what the physics server and a direct run load first
-    "physics": "import sitl\nfrom vehicle_model.model import load_kernels\nload_kernels()",
+    # what the physics server loads first (a direct run: the autopilot's package, below)
+    "physics": "import sitl.server\nfrom vehicle_model.model import load_kernels\nload_kernels()",
     # what the autopilot loads before it connects
     "autopilot": "from autopilot_bridge.warm_up import warm_up\nwarm_up()",
 }
