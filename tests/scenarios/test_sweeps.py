@@ -77,7 +77,8 @@ def test_a_bad_value_stops_the_sweep_before_any_run(tmp_path: Path) -> None:
 
 
 @pytest.mark.integration
-def test_an_interrupted_sweep_keeps_the_rows_already_finished(tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])  # 2: forked workers and the figure server
+def test_an_interrupted_sweep_keeps_the_rows_already_finished(tmp_path: Path, workers: int) -> None:
     path = tmp_path / "hover.toml"
     path.write_text(
         tomli_w.dumps(
@@ -97,7 +98,7 @@ def test_an_interrupted_sweep_keeps_the_rows_already_finished(tmp_path: Path) ->
             "--set",
             f"tether.stiffness={values}",
             "--workers",
-            "1",
+            str(workers),
             "--out",
             str(out),
         ],
@@ -137,6 +138,7 @@ def test_an_interrupted_sweep_keeps_the_rows_already_finished(tmp_path: Path) ->
     assert all(r["passed"] in ("True", "False") and r["wall_time_s"] for r in rows)  # complete rows only
     assert "interrupted" in stdout
     assert "[" in stderr and "runs" in stderr  # the progress bar
+    assert list(out.glob("sweep_*.png"))  # the finished rows' figures, drawn after the Ctrl-C
 
 
 @pytest.mark.integration
