@@ -22,6 +22,9 @@ DPI = 110
 
 def _save(fig: plt.Figure, path: Path) -> Path:
     fig.tight_layout()
+    # tight_layout leaves a placeholder layout engine behind, and savefig draws the whole figure once
+    # more before it renders when any engine is set: a third of a figure's cost, for the same pixels.
+    fig.set_layout_engine(None)
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
