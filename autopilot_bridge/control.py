@@ -34,6 +34,9 @@ from numba import njit
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.rotation import cross, norm, to_euler
 from autopilot_bridge.topics import Setpoint, TetherEstimate
+from mavlink_wire.numba_start import import_numba_arrays_without_scipy
+
+import_numba_arrays_without_scipy()  # before this module's kernels load (mavlink_wire/numba_start.py)
 
 E3 = np.array([0.0, 0.0, 1.0])
 # PX4 quad-X: angle of each rotor from forward (positive to the right) and its spin (CCW +1, CW -1).

@@ -29,6 +29,9 @@ from autopilot_bridge import geo, rotation
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.rotation import norm
 from autopilot_bridge.topics import GpsSample, ImuSample, TruthSample, VehicleEstimate
+from mavlink_wire.numba_start import import_numba_arrays_without_scipy
+
+import_numba_arrays_without_scipy()  # before this module's kernels load (mavlink_wire/numba_start.py)
 
 BARO_FIELDS = 512 | 2048 | 4096
 MAG_FIELDS = 448

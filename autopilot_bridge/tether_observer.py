@@ -21,6 +21,9 @@ from numba import njit
 
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.topics import TetherEstimate
+from mavlink_wire.numba_start import import_numba_arrays_without_scipy
+
+import_numba_arrays_without_scipy()  # before this module's kernels load (mavlink_wire/numba_start.py)
 
 
 class TetherObserver:

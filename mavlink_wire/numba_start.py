@@ -9,10 +9,12 @@ kernel of this project calls either, or BLAS at all. So that module is imported 
 answering "no BLAS", and the probe is put back at once: code that does call BLAS (`np.dot` in an
 njit function) still imports SciPy when it is typed, as before.
 
-`autopilot_bridge` calls it when it is imported, `sitl.world` (the physics server's world) likewise;
-the scenario runner and the sweep import both before their first kernel. The physics package itself
-leaves the process as it finds it, and `sitl`'s own `__init__` does not call it: a telemetry machine
-imports `sitl` and never numba.
+The modules that compile kernels call it when they are imported: the autopilot's `control`,
+`estimator` and `tether_observer`, and `sitl.world`, which the physics server, a direct run and a
+sweep's warm-up import before their first kernel. Package `__init__` files do not: a telemetry
+machine imports `sitl` and never numba, and reading a scenario file imports `autopilot_bridge` for
+its flight-stack personalities alone (both tested). The physics package leaves the process as it
+finds it.
 """
 
 from __future__ import annotations

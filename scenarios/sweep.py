@@ -189,8 +189,9 @@ def _worker_init() -> None:
 
 
 def warm_up() -> None:
-    """Import the runner and load the compiled kernels (about a second of a run's start-up otherwise)."""
-    from scenarios import runner  # noqa: F401
+    """Import the runner and the direct mode it runs, and load the compiled kernels (about a second of a
+    run's start-up otherwise)."""
+    from scenarios import direct, runner  # noqa: F401
     from vehicle_model.model import load_kernels
 
     load_kernels()
