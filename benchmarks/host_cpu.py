@@ -41,9 +41,17 @@ def shares(before: list[int] | None, after: list[int] | None) -> dict[str, float
             "steal": round(100.0 * delta["steal"] / total, 1)}
 
 
+# Above this steal the window's wall-clock figures say more about the host than about the code: the
+# stack ran 2.0x with the host taking 21 % and 12.7x a minute later at 0 % (benchmarks/README.md).
+STEAL_WARNING_PERCENT = 5.0
+
+
 def describe(measured: dict[str, float] | None) -> str:
     """One line for a report; empty when nothing was measured."""
     if measured is None:
         return ""
-    return (f"the host's share of the CPUs in the window (steal): {measured['steal']:.1f} % "
+    line = (f"the host's share of the CPUs in the window (steal): {measured['steal']:.1f} % "
             f"(busy {measured['busy']:.1f} %, idle {measured['idle']:.1f} %)")
+    if measured["steal"] > STEAL_WARNING_PERCENT:
+        line += f"; above {STEAL_WARNING_PERCENT:g} %, the host, not the code, sets this window's figures"
+    return line
