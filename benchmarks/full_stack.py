@@ -267,8 +267,8 @@ def main(argv: list[str] | None = None) -> int:
           f"over the run {overall:.2f}x")
     print(f"  the host in this minute: the server's frame alone (n = 20, no socket) "
           f"{reference_before:.1f} us before, {reference_after:.1f} us after; at 10x a round trip has 400 us")
-    if machine is not None:
-        print(f"  {host_cpu.describe(machine)}")
+    if steal := host_cpu.describe(machine):
+        print(f"  {steal}")
     print("  CPU per sensor frame (user + system, all threads): " + ", ".join(
         f"{name} {us:.0f} us" for name, us in cpu_per_frame_us.items())
         + f"; together {sum(cpu_per_frame_us.values()):.0f} us, which alone would allow "

@@ -305,8 +305,8 @@ def main() -> int:
     print(f"attached: {', '.join(result['attached']) or 'nothing else'}; publisher writes with {args.writer}")
     print("CPU in the window (% of one core): " + ", ".join(f"{name} {pct:.1f}"
                                                            for name, pct in result["cpu_percent"].items()))
-    if result["machine_cpu_percent"] is not None:
-        print(host_cpu.describe(result["machine_cpu_percent"]))
+    if steal := host_cpu.describe(result["machine_cpu_percent"]):
+        print(steal)
     print(f"floor (the requested rate, none lost, p99 < {FLOOR_P99_MS:g} ms): {'met' if ok else 'NOT met'}")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")

@@ -511,7 +511,7 @@ def format_report(doc: dict) -> str:
         f"python {info['python']}, numpy {info['numpy']}, numba {info['numba']}, mujoco {info['mujoco']}, "
         f"{info['cpus']} CPUs, 1-min load {info['load_average_1min']} at start, "
         f"{info['load_average_1min_end']} at end",
-        *([host_cpu.describe(info["machine_cpu_percent"])] if info.get("machine_cpu_percent") else []),
+        *filter(None, [host_cpu.describe(info.get("machine_cpu_percent"))]),
         "tethersim: default environment (drag on, ground present, hanging 100 m up under hover thrust);",
         f"bare: air_density=0, ground_contact=False. MuJoCo: the bare chain, node inertia {NODE_INERTIA:g} "
         "kg m^2.",

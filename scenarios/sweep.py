@@ -214,7 +214,7 @@ def _can_fork() -> bool:
     return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
 
 
-def _local(jobs: list[Job], workers: int, figures_elsewhere: bool = False) -> Iterable[dict[str, Any]]:
+def _local(jobs: list[Job], workers: int) -> Iterable[dict[str, Any]]:
     if workers == 1:
         for job in jobs:
             yield run_job(job)
@@ -230,8 +230,9 @@ def _local(jobs: list[Job], workers: int, figures_elsewhere: bool = False) -> It
     )
     try:
         results = pool.imap_unordered(run_job, jobs)
-        if not figures_elsewhere:
-            # matplotlib for the sweep's figures, imported while the workers run rather than after them
+        if not fork:
+            # spawned workers: this process draws the figures after them (a forked sweep has its figure
+            # server), so matplotlib is imported while they run rather than after
             from scenarios import plots  # noqa: F401
 
         yield from results
@@ -382,7 +383,7 @@ def _run_and_draw(outcome: SweepOutcome, jobs: list[Job], columns: list[str], pa
         writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore", restval="")
         writer.writeheader()
         handle.flush()
-        source = _dask(jobs, dask_address) if dask_address else _local(jobs, workers, server is not None)
+        source = _dask(jobs, dask_address) if dask_address else _local(jobs, workers)
         bar.update(0, 0)
         try:
             for row in source:
