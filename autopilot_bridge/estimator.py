@@ -46,6 +46,8 @@ ALIGN_HALF_S = 0.5  # s, each of the two halves of the start-up alignment's wind
 STILL_RATE = math.radians(0.2)  # rad/s: the two halves' mean rates differ by less when standing still
 ALIGN_ACCEL_TOLERANCE = 0.2  # of gravity: a specific force further from 1 g restarts the window
 ALIGN_ATTEMPTS = 3  # windows compared before aligning without a gyro calibration (the vehicle moves)
+_NO_VECTOR = np.zeros(3)  # the magnetometer argument of a step that does not use it
+_NO_MATRIX = np.zeros((3, 3))  # the Kalman matrices of a step before the position filter starts
 
 
 @dataclass(frozen=True)
@@ -62,7 +64,7 @@ class _Settings:
     w_bias: float
     accel_noise: float
     bias_noise: float
-    baro_variance: np.ndarray  # (1,), m^2
+    baro_variance: float  # m^2
 
 
 class StartupAlignment:
@@ -144,7 +146,6 @@ class AttitudeFilter:
         # latched once settled, cleared only by a lasting gross disagreement)], kept by the kernel
         self.status = np.array([math.inf, 0.0, 0.0, 0.0])
         self._rates = np.zeros(3)
-        self._no_mag = np.zeros(3)
         self.alignment = StartupAlignment()
 
     @property
@@ -208,7 +209,7 @@ class AttitudeFilter:
         """
         use_mag = mag is not None and w_mag > 0.0
         self.R = _mahony_step(
-            self.R, self.gyro_bias, self.status, self._rates, gyro, accel, mag if use_mag else self._no_mag,
+            self.R, self.gyro_bias, self.status, self._rates, gyro, accel, mag if use_mag else _NO_VECTOR,
             use_mag, gravity, w_acc, w_mag, w_bias, declination, motion_accel_ned, dt,
         )
         return self._rates.copy()
@@ -239,10 +240,10 @@ class PositionFilter:
         self.initialised = True
 
     def predict(self, dt: float, accel_ned: np.ndarray, accel_noise: float, bias_noise: float) -> None:
-        F, Q = self._transition(dt, accel_noise, bias_noise)
+        F, Q = self.transition(dt, accel_noise, bias_noise)
         _kalman_predict(self.x, self.P, F, Q, accel_ned, dt)
 
-    def _transition(self, dt: float, accel_noise: float, bias_noise: float) -> tuple:
+    def transition(self, dt: float, accel_noise: float, bias_noise: float) -> tuple:
         """F and Q for one step; the sensor period hardly ever changes, so they are kept."""
         key = (dt, accel_noise, bias_noise)
         if self._cached_key != key:
@@ -304,7 +305,7 @@ class Estimator:
                 w_bias=p["ATT_W_GYRO_BIAS"],
                 accel_noise=p["EKF2_ACC_NOISE"],
                 bias_noise=p["EKF2_ACC_B_NOISE"],
-                baro_variance=np.array([p["EKF2_BARO_NOISE"] ** 2]),
+                baro_variance=p["EKF2_BARO_NOISE"] ** 2,
             )
         return self._settings_cache
 
@@ -324,52 +325,50 @@ class Estimator:
             if self.model_declination is not None and cfg.model_declination
             else cfg.declination
         )
-        use_truth = cfg.use_truth and self.last_truth is not None
-        if use_truth:
+        if cfg.use_truth and self.last_truth is not None:
             self._apply_truth(self.last_truth)
-        else:
-            att = self.attitude
-            mag = imu.mag if imu.fields_updated & MAG_FIELDS else None
-            if self.last_gps_usec < 0 or (imu.time_usec - self.last_gps_usec) * 1e-6 > cfg.gps_timeout:
-                self.motion_accel[:] = 0.0  # GPS silent: no acceleration to compensate
-            if not att.initialised:
-                if not att.align(dt, imu.gyro, imu.accel, mag, g, declination):
-                    return
-                self.notices.append(
-                    (False, "Gyro calibrated at start-up")
-                    if att.alignment.gyro_calibrated
-                    else (True, "Gyro calibration skipped: vehicle moving, bias learned in flight")
-                )
-            rates = att.update(
-                dt, imu.gyro, imu.accel, mag, g, cfg.w_acc, cfg.w_mag, cfg.w_bias, declination,
-                self.motion_accel,
-            )
-            self.renormalise_counter += 1
-            if self.renormalise_counter >= 250:
-                att.renormalise()
-                self.renormalise_counter = 0
-            e.attitude = att.R
-            e.body_rates = rates
-            e.attitude_valid = att.converged
-        accel_ned = e.attitude @ imu.accel
-        accel_ned[2] += g
-        e.acceleration = accel_ned
-        if use_truth:
+            accel_ned = e.attitude @ imu.accel
+            accel_ned[2] += g
+            e.acceleration = accel_ned
             return
+        att = self.attitude
+        mag = imu.mag if imu.fields_updated & MAG_FIELDS else None
+        if self.last_gps_usec < 0 or (imu.time_usec - self.last_gps_usec) * 1e-6 > cfg.gps_timeout:
+            self.motion_accel[:] = 0.0  # GPS silent: no acceleration to compensate
+        if not att.initialised:
+            if not att.align(dt, imu.gyro, imu.accel, mag, g, declination):
+                return
+            self.notices.append(
+                (False, "Gyro calibrated at start-up")
+                if att.alignment.gyro_calibrated
+                else (True, "Gyro calibration skipped: vehicle moving, bias learned in flight")
+            )
+        self.renormalise_counter += 1
+        if self.renormalise_counter >= 250:
+            att.renormalise()
+            self.renormalise_counter = 0
         pos = self.position
+        F = Q = _NO_MATRIX
+        baro_alt = math.nan  # no baro correction this sample
         if pos.initialised:
-            pos.predict(dt, accel_ned, cfg.accel_noise, cfg.bias_noise)
+            F, Q = pos.transition(dt, cfg.accel_noise, cfg.bias_noise)
             if (
                 imu.fields_updated & BARO_FIELDS == BARO_FIELDS
                 and math.isfinite(imu.pressure_hpa)
                 and imu.pressure_hpa > 0.0
             ):
                 baro_alt = geo.pressure_altitude(imu.pressure_hpa)
-                if math.isnan(self.baro_offset):
-                    self.baro_offset = baro_alt + pos.x[2, 0]
-                z = -(baro_alt - self.baro_offset)
-                pos.correct(0, np.array([z]), cfg.baro_variance, slice(2, 3))
-            self._publish_position()
+        use_mag = mag is not None and cfg.w_mag > 0.0
+        # both filters in one compiled call: each call from Python costs a few us on the serial path
+        att.R, e.body_rates, e.acceleration, position, velocity, finite, self.baro_offset = _sensor_step(
+            att.R, att.gyro_bias, att.status, imu.gyro, imu.accel, mag if use_mag else _NO_VECTOR, use_mag,
+            g, cfg.w_acc, cfg.w_mag, cfg.w_bias, declination, self.motion_accel, dt,
+            pos.x, pos.P, F, Q, pos.initialised, baro_alt, self.baro_offset, cfg.baro_variance,
+        )
+        e.attitude = att.R
+        e.attitude_valid = att.converged
+        if pos.initialised:
+            self._publish_position(position, velocity, finite)
 
     def update_gps(self, gps: GpsSample) -> None:
         p = self.params
@@ -415,7 +414,7 @@ class Estimator:
         pos.correct(0, ned, np.array([eph**2, eph**2, epv**2]))
         if velocity is not None:
             pos.correct(1, velocity, np.full(3, p["EKF2_GPS_V_NOISE"] ** 2))
-        self._publish_position()
+        self._publish_position(*_position_outputs(pos.x))
 
     def _declination_from_model(self, gps: GpsSample) -> None:
         """At the origin, take the declination from the World Magnetic Model (EKF2_DECL_TYPE 1) and turn
@@ -463,17 +462,17 @@ class Estimator:
             e.origin_valid = True
 
     # ---- outputs ----------------------------------------------------------------------
-    def _publish_position(self) -> None:
+    def _publish_position(self, position: np.ndarray, velocity: np.ndarray, finite: bool) -> None:
+        """The position filter's state as the estimate (new arrays, the filter's own stay private)."""
         e = self.estimate
-        pos = self.position
-        e.position = pos.x[:, 0].copy()
-        e.velocity = pos.x[:, 1].copy()
+        e.position = position
+        e.velocity = velocity
         fresh = (
             self.last_gps_usec >= 0
             and (e.time_usec - self.last_gps_usec) * 1e-6 <= self._settings().gps_timeout
         )
+        pos = self.position
         variance_ok = pos.P[0, 0, 0] + pos.P[1, 0, 0] < POSITION_VARIANCE_OK
-        finite = bool(np.isfinite(pos.x).all())  # the method: np.all adds a wrapper
         e.position_valid = pos.initialised and fresh and variance_ok and finite and e.attitude_valid
 
     def _apply_truth(self, truth: TruthSample) -> None:
@@ -596,16 +595,52 @@ def _kalman_predict(x, P, F, Q, accel_ned, dt: float) -> None:
 def _kalman_correct(x, P, state: int, first: int, measured, variance, innovation) -> None:
     """Scalar measurement of `state` on axes first, first+1, ...: K = P h / (h P h + r), in place."""
     for k in range(innovation.shape[0]):
-        axis = first + k
-        innovation[k] = measured[k] - x[axis, state]
-        s = P[axis, state, state] + variance[k]
-        K = np.empty(3)
-        for i in range(3):
-            K[i] = P[axis, i, state] / s
-        row = np.empty(3)
+        innovation[k] = _kalman_correct_axis(x, P, state, first + k, measured[k], variance[k])
+
+
+@njit(cache=True)
+def _kalman_correct_axis(x, P, state: int, axis: int, measured: float, variance: float) -> float:
+    """One axis of `_kalman_correct`; returns the innovation."""
+    innovation = measured - x[axis, state]
+    s = P[axis, state, state] + variance
+    K = np.empty(3)
+    for i in range(3):
+        K[i] = P[axis, i, state] / s
+    row = np.empty(3)
+    for j in range(3):
+        row[j] = P[axis, state, j]
+    for i in range(3):
+        x[axis, i] += K[i] * innovation
         for j in range(3):
-            row[j] = P[axis, state, j]
-        for i in range(3):
-            x[axis, i] += K[i] * innovation[k]
-            for j in range(3):
-                P[axis, i, j] -= K[i] * row[j]
+            P[axis, i, j] -= K[i] * row[j]
+    return innovation
+
+
+@njit(cache=True)
+def _position_outputs(x):
+    """(position, velocity, all finite) of the position filter's state: new arrays for the estimate."""
+    return x[:, 0].copy(), x[:, 1].copy(), bool(np.isfinite(x).all())
+
+
+@njit(cache=True)
+def _sensor_step(R, bias, status, gyro, accel, mag, use_mag, gravity, w_acc, w_mag, w_bias, declination,
+                 motion_accel, dt, x, P, F, Q, predict, baro_alt, baro_offset, baro_variance):
+    """One IMU sample through both filters, as Estimator.update_imu calls them: the Mahony step, the
+    specific force rotated to NED (the kinematic acceleration), then, if `predict`, the Kalman predict
+    and, unless `baro_alt` is NaN, the baro altitude's correction (the first one sets the offset).
+    Returns (R, body rates, acceleration NED, position, velocity, state finite, baro offset)."""
+    rates = np.empty(3)
+    R_new = _mahony_step(R, bias, status, rates, gyro, accel, mag, use_mag, gravity, w_acc, w_mag, w_bias,
+                         declination, motion_accel, dt)
+    acceleration = np.empty(3)
+    for i in range(3):
+        acceleration[i] = R_new[i, 0] * accel[0] + R_new[i, 1] * accel[1] + R_new[i, 2] * accel[2]
+    acceleration[2] += gravity
+    if predict:
+        _kalman_predict(x, P, F, Q, acceleration, dt)
+        if not math.isnan(baro_alt):
+            if math.isnan(baro_offset):
+                baro_offset = baro_alt + x[2, 0]
+            _kalman_correct_axis(x, P, 0, 2, -(baro_alt - baro_offset), baro_variance)
+    position, velocity, finite = _position_outputs(x)
+    return R_new, rates, acceleration, position, velocity, finite, baro_offset

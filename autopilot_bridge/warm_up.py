@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from autopilot_bridge import control
+from autopilot_bridge import control, estimator
 from autopilot_bridge.estimator import AttitudeFilter, PositionFilter
 from autopilot_bridge.params import ParamTable
 from autopilot_bridge.tether_observer import TetherObserver
@@ -34,6 +34,12 @@ def warm_up(params: ParamTable | None = None) -> None:
     position.predict(0.004, zero, 0.35, 0.001)
     position.correct(0, zero, np.ones(3))
     position.correct(0, np.array([0.0]), np.array([1.0]), slice(2, 3))
+    F, Q = position.transition(0.004, 0.35, 0.001)
+    estimator._sensor_step(  # Estimator.update_imu's call, with its argument types
+        level.copy(), zero.copy(), attitude.status, zero, accel, mag, True, 9.8, 0.2, 0.1, 0.0, 0.0, zero,
+        0.004, position.x, position.P, F, Q, True, 10.0, float("nan"), 1.0,
+    )
+    estimator._position_outputs(position.x)
     observer = TetherObserver(params)
     for airborne in (False, True):  # on the ground, then in the air
         observer.update(0.004, np.full(4, 0.5), accel, level, airborne)

@@ -178,3 +178,54 @@ def test_geodesy_round_trip_and_agreement_with_the_simulator_frame():
     assert (n, e, d) == pytest.approx((7.0, -4.0, -9.0), abs=1e-3)
     back = geo.to_local(*geo.to_geodetic(3.0, 5.0, -2.0, *REF), *REF)
     assert back == pytest.approx((3.0, 5.0, -2.0), abs=1e-9)
+
+
+def test_the_compiled_sensor_step_matches_the_filters_called_one_by_one():
+    """update_imu runs both filters in one compiled call (`_sensor_step`); the same sample stream
+    through AttitudeFilter.update, the rotation in numpy and PositionFilter.predict / correct one by
+    one (the pieces it fuses) gives the same attitude, rates, acceleration and filter state to round-off,
+    from the position filter's first step (the baro offset not yet set) on, across a renormalisation."""
+    import copy
+
+    from closed_loop import ClosedLoop
+
+    cl = ClosedLoop()
+    est = cl.stack.estimator
+    while not est.position.initialised:  # alignment, then the first fix starts the position filter
+        if cl.steps % 25 == 0:
+            cl.stack.on_gps(cl.gps())
+            if est.position.initialised:
+                break
+        cl.advance(cl.stack.on_imu(cl.imu()))
+    assert math.isnan(est.baro_offset)
+    attitude, position = copy.deepcopy(est.attitude), copy.deepcopy(est.position)
+    cfg = est._settings()
+    declination = est.model_declination if cfg.model_declination else cfg.declination  # from the fix
+    assert declination is not None
+    baro_offset = math.nan
+    renormalised = 0
+    for _ in range(400):  # 1.6 s: no GPS sample in between, so only update_imu moves the filters
+        imu = cl.imu()
+        if est.renormalise_counter == 249:  # this sample's update renormalises first
+            attitude.renormalise()
+            renormalised += 1
+        rates = attitude.update(0.004, imu.gyro, imu.accel, imu.mag, cfg.gravity, cfg.w_acc, cfg.w_mag,
+                                cfg.w_bias, declination, est.motion_accel)
+        accel_ned = attitude.R @ imu.accel + np.array([0.0, 0.0, cfg.gravity])
+        position.predict(0.004, accel_ned, cfg.accel_noise, cfg.bias_noise)
+        baro_alt = geo.pressure_altitude(imu.pressure_hpa)
+        if math.isnan(baro_offset):
+            baro_offset = baro_alt + position.x[2, 0]
+        position.correct(0, np.array([baro_offset - baro_alt]), np.array([cfg.baro_variance]), slice(2, 3))
+        cl.advance(cl.stack.on_imu(imu))
+        e = est.estimate
+        assert np.allclose(e.attitude, attitude.R, rtol=0, atol=1e-12)
+        assert np.allclose(e.body_rates, rates, rtol=0, atol=1e-12)
+        assert np.allclose(e.acceleration, accel_ned, rtol=0, atol=1e-12)
+        assert np.allclose(est.position.x, position.x, rtol=0, atol=1e-12)
+        assert np.allclose(est.position.P, position.P, rtol=0, atol=1e-12)
+        assert est.baro_offset == baro_offset
+        assert np.array_equal(e.position, est.position.x[:, 0])  # the published state is the filter's
+        assert np.array_equal(e.velocity, est.position.x[:, 1])
+    assert renormalised >= 1
+    assert est.estimate.time_usec == cl.time_usec - 4000
