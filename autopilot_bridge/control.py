@@ -19,8 +19,9 @@ Mixer: the inverse of the quad-X allocation [f, Mx, My, Mz] = A t, with thrust p
 first, roll and pitch scaled down until every motor fits in [0, Tmax], yaw last with what is left.
 Commands u = sqrt(t / Tmax) because the motors give T = Tmax u^2.
 
-The attitude law and the mixer run every sensor sample (250 Hz), so they are compiled (numba, no
-fast-math: IEEE operations in the order written); the position loop runs at 50 Hz in Python.
+The attitude law and the mixer run every sensor sample (250 Hz), the position loop every fifth, all on
+the lockstep's serial path, so they are compiled (numba, no fast-math: IEEE operations in the order
+written, Python's min and max kept exactly).
 """
 
 from __future__ import annotations
@@ -32,13 +33,11 @@ import numpy as np
 from numba import njit
 
 from autopilot_bridge.params import ParamTable
-from autopilot_bridge.rotation import cross, norm, to_euler
 from autopilot_bridge.topics import Setpoint, TetherEstimate
 from mavlink_wire.numba_start import import_numba_arrays_without_scipy
 
 import_numba_arrays_without_scipy()  # before this module's kernels load (mavlink_wire/numba_start.py)
 
-E3 = np.array([0.0, 0.0, 1.0])
 # PX4 quad-X: angle of each rotor from forward (positive to the right) and its spin (CCW +1, CW -1).
 QUAD_X_ANGLES_DEG = (45.0, -135.0, -45.0, 135.0)
 QUAD_X_SPIN = (1.0, 1.0, -1.0, -1.0)
@@ -66,6 +65,7 @@ class Gains:
     allocation: np.ndarray  # (4, 4)
     allocation_inverse: np.ndarray  # (4, 4)
     attitude_table: np.ndarray  # (4, 3) rows att_p, rate_p, rate_max, inertia: one array for the kernel
+    position_table: np.ndarray  # (4, 3) rows pos_p, vel_p, vel_i, integral_limit, for the position kernel
 
     @classmethod
     def from_params(cls, p: ParamTable) -> Gains:
@@ -77,14 +77,16 @@ class Gains:
         rate_p = np.array([p["MC_ROLLRATE_P"], p["MC_PITCHRATE_P"], p["MC_YAWRATE_P"]])
         rate_max = np.radians([p["MC_ROLLRATE_MAX"], p["MC_PITCHRATE_MAX"], p["MC_YAWRATE_MAX"]])
         inertia = np.array([p["VEH_IXX"], p["VEH_IYY"], p["VEH_IZZ"]])
+        vel_i = np.array([p["MPC_XY_VEL_I_ACC"]] * 2 + [p["MPC_Z_VEL_I_ACC"]])
+        integral_limit = vel_p * pos_p * p["MPC_XY_ERR_MAX"]
         return cls(
             mass=p["VEH_MASS"],
             gravity=p["VEH_GRAVITY"],
             inertia=inertia,
             pos_p=pos_p,
             vel_p=vel_p,
-            vel_i=np.array([p["MPC_XY_VEL_I_ACC"]] * 2 + [p["MPC_Z_VEL_I_ACC"]]),
-            integral_limit=vel_p * pos_p * p["MPC_XY_ERR_MAX"],
+            vel_i=vel_i,
+            integral_limit=integral_limit,
             thrust_min=p["MPC_THR_MIN"] * total_max,
             thrust_max=p["MPC_THR_MAX"] * total_max,
             tilt_max=math.radians(p["MPC_TILTMAX_AIR"]),
@@ -96,6 +98,7 @@ class Gains:
             allocation=A,
             allocation_inverse=np.linalg.inv(A),
             attitude_table=np.ascontiguousarray(np.vstack([att_p, rate_p, rate_max, inertia])),
+            position_table=np.ascontiguousarray(np.vstack([pos_p, vel_p, vel_i, integral_limit])),
         )
 
 
@@ -108,11 +111,6 @@ def allocation_matrix(arm_length: float, torque_coefficient: float) -> np.ndarra
     angles = np.radians(QUAD_X_ANGLES_DEG)
     x, y = arm_length * np.cos(angles), arm_length * np.sin(angles)
     return np.vstack([np.ones(4), -y, x, torque_coefficient * np.array(QUAD_X_SPIN)])
-
-
-def _clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    n = math.hypot(*v)
-    return v * (limit / n) if n > limit else v
 
 
 def velocity_setpoint(
@@ -128,25 +126,16 @@ def velocity_setpoint(
 
     Axes whose position setpoint is NaN are velocity-controlled: only the feed-forward is used.
     """
-    error = np.where(np.isnan(position_sp), 0.0, position_sp - position)
-    v = pos_p * error + velocity_ff
-    v[:2] = _clamp_norm(v[:2], xy_max)
-    v[2] = min(max(v[2], -up_max), down_max)
+    v = np.empty(3)
+    _velocity_setpoint(position, position_sp, velocity_ff, pos_p, float(xy_max), float(up_max),
+                       float(down_max), v)
     return v
 
 
 def constrain_thrust(F: np.ndarray, thrust_min: float, thrust_max: float, tilt_max: float) -> np.ndarray:
     """Keep the thrust vector realisable: upward, between limits, tilt bounded, vertical first."""
-    up = min(-F[2], thrust_max)
-    up = max(up, thrust_min * math.cos(tilt_max))
-    horizontal = F[:2].copy()
-    h_limit = up * math.tan(tilt_max)
-    room = math.sqrt(max(thrust_max**2 - up**2, 0.0))
-    horizontal = _clamp_norm(horizontal, min(h_limit, room))
-    out = np.array([horizontal[0], horizontal[1], -up])
-    n = norm(out)
-    if n < thrust_min:
-        out *= thrust_min / max(n, 1e-9)
+    out = np.empty(3)
+    _constrain_thrust(F, float(thrust_min), float(thrust_max), float(tilt_max), out)
     return out
 
 
@@ -154,33 +143,25 @@ def thrust_vector(
     velocity: np.ndarray, velocity_sp: np.ndarray, integral: np.ndarray, external_force: np.ndarray, g: Gains
 ) -> np.ndarray:
     """The unconstrained desired thrust (N, NED): m a_sp - m g e3 - F_ext, a_sp = Kvel e_v + I."""
-    accel_sp = g.vel_p * (velocity_sp - velocity) + integral
-    return g.mass * accel_sp - g.mass * g.gravity * E3 - external_force
+    F = np.empty(3)
+    _thrust_vector(velocity, velocity_sp, integral, external_force, g.vel_p, g.mass, g.gravity, F)
+    return F
 
 
 def update_integral(
     integral: np.ndarray, velocity: np.ndarray, velocity_sp: np.ndarray, dt: float, g: Gains, saturated: bool
 ) -> np.ndarray:
     """Integral of the velocity error (m/s^2), frozen while the thrust is saturated, clamped."""
-    if saturated or not np.any(g.vel_i):
-        return integral
-    new = integral + g.vel_i * (velocity_sp - velocity) * dt
-    return np.clip(new, -g.integral_limit, g.integral_limit)
+    new = np.empty(3)
+    _update_integral(integral, velocity, velocity_sp, float(dt), g.vel_i, g.integral_limit, saturated, new)
+    return new
 
 
 def attitude_from_thrust(F: np.ndarray, yaw: float) -> np.ndarray:
     """The attitude whose body -z axis points along F, with the given heading (Lee's construction)."""
-    n = norm(F)
-    b3 = -F / n if n > 1e-9 else E3.copy()
-    c = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    b2 = cross(b3, c)
-    n2 = norm(b2)
-    if n2 < 1e-6:  # thrust horizontal along the heading: pick any perpendicular
-        b2 = cross(b3, np.array([-math.sin(yaw), math.cos(yaw), 0.0]))
-        n2 = norm(b2)
-    b2 /= n2
-    b1 = cross(b2, b3)
-    return np.column_stack([b1, b2, b3])
+    R = np.empty((3, 3))
+    _attitude_from_thrust(F, float(yaw), R)
+    return R
 
 
 def attitude_moment(
@@ -321,21 +302,124 @@ def position_control(
     """The whole position loop: velocity setpoint, thrust vector, constraints, integral, attitude setpoint.
 
     A `level` setpoint drops the horizontal thrust (no horizontal control); a NaN yaw keeps the heading.
+    One compiled call (`_position_loop`): the loop runs on the serial path of every fifth sensor frame.
     """
-    v_sp = velocity_setpoint(
-        position,
-        sp.position,
-        sp.velocity,
-        g.pos_p,
-        sp.max_horizontal_speed,
-        sp.max_up_speed,
-        sp.max_down_speed,
+    F_c, R_sp, v_sp, new_integral = np.empty(3), np.empty((3, 3)), np.empty(3), np.empty(3)
+    saturated = _position_loop(
+        position, velocity, attitude, sp.position, sp.velocity, float(sp.max_horizontal_speed),
+        float(sp.max_up_speed), float(sp.max_down_speed), bool(sp.level), float(sp.yaw), integral,
+        external_force, float(dt), g.position_table, float(g.mass), float(g.gravity), float(g.thrust_min),
+        float(g.thrust_max), float(g.tilt_max), F_c, R_sp, v_sp, new_integral,
     )
-    F = thrust_vector(velocity, v_sp, integral, external_force, g)
-    if sp.level:
-        F[:2] = 0.0
-    F_c = constrain_thrust(F, g.thrust_min, g.thrust_max, g.tilt_max)
-    saturated = norm(F - F_c) > 1e-6
-    new_integral = update_integral(integral, velocity, v_sp, dt, g, saturated)
-    yaw = sp.yaw if math.isfinite(sp.yaw) else to_euler(attitude)[2]
-    return PositionOutput(F_c, attitude_from_thrust(F_c, yaw), v_sp, new_integral, saturated)
+    return PositionOutput(F_c, R_sp, v_sp, new_integral, saturated)
+
+
+# ------------------------------------------------------------------ compiled kernels (50 Hz)
+@njit(cache=True)
+def _larger(a: float, b: float) -> float:
+    """Python's max(a, b) exactly (b only if it is greater: a NaN b gives a)."""
+    return b if b > a else a
+
+
+@njit(cache=True)
+def _smaller(a: float, b: float) -> float:
+    """Python's min(a, b) exactly."""
+    return b if b < a else a
+
+
+@njit(cache=True)
+def _clamp_norm(x: float, y: float, limit: float) -> tuple[float, float]:
+    """(x, y) scaled down to the norm `limit` if longer."""
+    n = math.hypot(x, y)
+    if n > limit:
+        scale = limit / n
+        return x * scale, y * scale
+    return x, y
+
+
+@njit(cache=True)
+def _velocity_setpoint(position, position_sp, velocity_ff, pos_p, xy_max, up_max, down_max, v) -> None:
+    for i in range(3):
+        error = 0.0 if math.isnan(position_sp[i]) else position_sp[i] - position[i]
+        v[i] = pos_p[i] * error + velocity_ff[i]
+    v[0], v[1] = _clamp_norm(v[0], v[1], xy_max)
+    v[2] = _smaller(_larger(v[2], -up_max), down_max)
+
+
+@njit(cache=True)
+def _norm3(a0: float, a1: float, a2: float) -> float:
+    return math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+
+
+@njit(cache=True)
+def _constrain_thrust(F, thrust_min, thrust_max, tilt_max, out) -> None:
+    up = _smaller(-F[2], thrust_max)
+    up = _larger(up, thrust_min * math.cos(tilt_max))
+    h_limit = up * math.tan(tilt_max)
+    room = math.sqrt(_larger(thrust_max * thrust_max - up * up, 0.0))
+    out[0], out[1] = _clamp_norm(F[0], F[1], _smaller(h_limit, room))
+    out[2] = -up
+    n = _norm3(out[0], out[1], out[2])
+    if n < thrust_min:
+        scale = thrust_min / _larger(n, 1e-9)
+        for i in range(3):
+            out[i] *= scale
+
+
+@njit(cache=True)
+def _thrust_vector(velocity, velocity_sp, integral, external_force, vel_p, mass, gravity, F) -> None:
+    for i in range(3):
+        accel_sp = vel_p[i] * (velocity_sp[i] - velocity[i]) + integral[i]
+        F[i] = mass * accel_sp - mass * gravity * (1.0 if i == 2 else 0.0) - external_force[i]
+
+
+@njit(cache=True)
+def _update_integral(integral, velocity, velocity_sp, dt, vel_i, limit, saturated, new) -> None:
+    active = False
+    for i in range(3):
+        active = active or vel_i[i] != 0.0
+    for i in range(3):
+        if saturated or not active:
+            new[i] = integral[i]
+        else:
+            new[i] = clip(integral[i] + vel_i[i] * (velocity_sp[i] - velocity[i]) * dt, -limit[i], limit[i])
+
+
+@njit(cache=True)
+def _attitude_from_thrust(F, yaw, R) -> None:
+    n = _norm3(F[0], F[1], F[2])
+    if n > 1e-9:
+        b30, b31, b32 = -F[0] / n, -F[1] / n, -F[2] / n
+    else:
+        b30, b31, b32 = 0.0, 0.0, 1.0
+    c0, c1 = math.cos(yaw), math.sin(yaw)  # the heading's direction (c2 = 0)
+    b20, b21, b22 = b31 * 0.0 - b32 * c1, b32 * c0 - b30 * 0.0, b30 * c1 - b31 * c0  # b3 x c
+    n2 = _norm3(b20, b21, b22)
+    if n2 < 1e-6:  # thrust horizontal along the heading: pick any perpendicular
+        d0, d1 = -math.sin(yaw), math.cos(yaw)
+        b20, b21, b22 = b31 * 0.0 - b32 * d1, b32 * d0 - b30 * 0.0, b30 * d1 - b31 * d0
+        n2 = _norm3(b20, b21, b22)
+    b20, b21, b22 = b20 / n2, b21 / n2, b22 / n2
+    R[0, 0], R[1, 0], R[2, 0] = b21 * b32 - b22 * b31, b22 * b30 - b20 * b32, b20 * b31 - b21 * b30  # b2 x b3
+    R[0, 1], R[1, 1], R[2, 1] = b20, b21, b22
+    R[0, 2], R[1, 2], R[2, 2] = b30, b31, b32
+
+
+@njit(cache=True)
+def _position_loop(position, velocity, attitude, position_sp, velocity_ff, xy_max, up_max, down_max, level,
+                   yaw, integral, external_force, dt, table, mass, gravity, thrust_min, thrust_max, tilt_max,
+                   F_c, R_sp, v_sp, new_integral) -> bool:
+    """position_control's arithmetic; `table` rows: pos_p, vel_p, vel_i, integral limit. Returns whether
+    the thrust was saturated (the constraints changed it)."""
+    _velocity_setpoint(position, position_sp, velocity_ff, table[0], xy_max, up_max, down_max, v_sp)
+    F = np.empty(3)
+    _thrust_vector(velocity, v_sp, integral, external_force, table[1], mass, gravity, F)
+    if level:
+        F[0] = 0.0
+        F[1] = 0.0
+    _constrain_thrust(F, thrust_min, thrust_max, tilt_max, F_c)
+    saturated = _norm3(F[0] - F_c[0], F[1] - F_c[1], F[2] - F_c[2]) > 1e-6
+    _update_integral(integral, velocity, v_sp, dt, table[2], table[3], saturated, new_integral)
+    heading = yaw if math.isfinite(yaw) else math.atan2(attitude[1, 0], attitude[0, 0])
+    _attitude_from_thrust(F_c, heading, R_sp)
+    return saturated

@@ -195,3 +195,75 @@ def test_mixer_gives_the_numpy_formulas_results_bit_for_bit(gains):
         u, saturated = control.mix(collective, moment, gains)
         u_ref, saturated_ref = _numpy_mix(collective, moment, gains)
         assert u.tobytes() == u_ref.tobytes() and saturated == saturated_ref, (collective, moment)
+
+
+def _numpy_position_law(position, velocity, attitude, sp, integral, external, dt, g):
+    """The position loop as plain numpy on 3-vectors (how it was written before it was compiled): the
+    reference the kernel must match bit for bit."""
+    error = np.where(np.isnan(sp.position), 0.0, sp.position - position)
+    v_sp = g.pos_p * error + sp.velocity
+    n = math.hypot(*v_sp[:2])
+    if n > sp.max_horizontal_speed:
+        v_sp[:2] = v_sp[:2] * (sp.max_horizontal_speed / n)
+    v_sp[2] = min(max(v_sp[2], -sp.max_up_speed), sp.max_down_speed)
+    accel_sp = g.vel_p * (v_sp - velocity) + integral
+    F = g.mass * accel_sp - g.mass * g.gravity * np.array([0, 0, 1.0]) - external
+    if sp.level:
+        F[:2] = 0.0
+    up = max(min(-F[2], g.thrust_max), g.thrust_min * math.cos(g.tilt_max))
+    limit = min(up * math.tan(g.tilt_max), math.sqrt(max(g.thrust_max**2 - up**2, 0.0)))
+    h = F[:2].copy()
+    n = math.hypot(*h)
+    if n > limit:
+        h = h * (limit / n)
+    F_c = np.array([h[0], h[1], -up])
+    n = float(np.sqrt(np.sum(F_c * F_c)))
+    if n < g.thrust_min:
+        F_c *= g.thrust_min / max(n, 1e-9)
+    saturated = float(np.sqrt(np.sum((F - F_c) ** 2))) > 1e-6
+    new_integral = integral
+    if not saturated and np.any(g.vel_i):
+        new_integral = integral + g.vel_i * (v_sp - velocity) * dt
+        new_integral = np.clip(new_integral, -g.integral_limit, g.integral_limit)
+    yaw = sp.yaw if math.isfinite(sp.yaw) else math.atan2(attitude[1, 0], attitude[0, 0])
+    b3 = -F_c / np.sqrt(np.sum(F_c * F_c))
+    b2 = np.cross(b3, [math.cos(yaw), math.sin(yaw), 0.0])
+    if np.sqrt(np.sum(b2 * b2)) < 1e-6:
+        b2 = np.cross(b3, [-math.sin(yaw), math.cos(yaw), 0.0])
+    b2 = b2 / np.sqrt(np.sum(b2 * b2))
+    return F_c, np.column_stack([np.cross(b2, b3), b2, b3]), v_sp, new_integral, saturated
+
+
+def test_the_compiled_position_loop_is_the_numpy_law():
+    """Random states and setpoints (NaN axes, level, saturating errors, NaN yaw, integral on): the
+    compiled loop gives the numpy formulation's thrust, attitude, velocity setpoint and integral, bit for
+    bit but where a norm is clamped: numba's hypot is the C library's, which differs from Python's
+    math.hypot by an ulp in about 0.6 % of cases."""
+    from autopilot_bridge.rotation import from_euler
+    from autopilot_bridge.topics import Setpoint
+
+    table = ParamTable()
+    table.set("MPC_XY_VEL_I_ACC", 0.4)
+    table.set("MPC_Z_VEL_I_ACC", 2.0)
+    g = control.Gains.from_params(table)
+    rng = np.random.default_rng(7)
+    saturated_cases = identical = 0
+    for case in range(400):
+        position_sp = rng.normal(0.0, [3.0, 3.0, 10.0]) * (1.0 if case % 3 else 30.0)
+        position_sp[rng.random(3) < 0.2] = math.nan
+        sp = Setpoint(position=position_sp, velocity=rng.normal(0.0, 1.0, 3),
+                      yaw=math.nan if case % 4 == 0 else rng.uniform(-3.0, 3.0),
+                      max_horizontal_speed=rng.uniform(0.5, 12.0), max_up_speed=rng.uniform(0.5, 3.0),
+                      max_down_speed=rng.uniform(0.5, 2.0), level=case % 7 == 0)
+        args = (rng.normal(0.0, 5.0, 3), rng.normal(0.0, 2.0, 3), from_euler(*rng.uniform(-0.5, 0.5, 3)), sp,
+                rng.normal(0.0, 0.5, 3), rng.normal(0.0, [1.0, 1.0, 3.0]), 0.02, g)
+        want = _numpy_position_law(*args)
+        got = control.position_control(*args)
+        outputs = (got.thrust_vector, got.attitude_setpoint, got.velocity_setpoint, got.integral)
+        for mine, theirs in zip(outputs, want[:4], strict=True):
+            assert np.allclose(mine, theirs, rtol=1e-15, atol=1e-15), case
+        assert got.saturated == want[4], case
+        saturated_cases += want[4]
+        identical += all(np.array_equal(m, t) for m, t in zip(outputs, want[:4], strict=True))
+    assert 20 < saturated_cases < 380  # both branches of the integral were taken
+    assert identical >= 390, identical  # the rest differ by the hypot's rounding
