@@ -34,6 +34,7 @@ HOT_OUT = (mavlink.MAVLink_hil_actuator_controls_message,)
 
 
 def imu_from_message(m: mavlink.MAVLink_hil_sensor_message) -> ImuSample:
+    """From the message or its record (mavlink_wire)."""
     return ImuSample(
         time_usec=int(m.time_usec),
         accel=np.array([m.xacc, m.yacc, m.zacc]),
@@ -64,15 +65,21 @@ def gps_from_message(m: mavlink.MAVLink_hil_gps_message, clock_usec: int) -> Gps
 
 
 def truth_from_message(m: mavlink.MAVLink_hil_state_quaternion_message) -> TruthSample:
+    """From the message or its record; the four vectors are slices of one array."""
+    cm, milli_g = 0.01, 9.80665e-3
+    values = np.array([
+        *m.attitude_quaternion, m.rollspeed, m.pitchspeed, m.yawspeed, m.vx * cm, m.vy * cm, m.vz * cm,
+        m.xacc * milli_g, m.yacc * milli_g, m.zacc * milli_g,
+    ], dtype=float)
     return TruthSample(
         time_usec=int(m.time_usec),
-        quaternion=np.array(m.attitude_quaternion, dtype=float),
-        body_rates=np.array([m.rollspeed, m.pitchspeed, m.yawspeed]),
+        quaternion=values[0:4],
+        body_rates=values[4:7],
         latitude_deg=m.lat * 1e-7,
         longitude_deg=m.lon * 1e-7,
         altitude_m=m.alt * 1e-3,
-        velocity_ned=np.array([m.vx, m.vy, m.vz]) * 0.01,
-        accel_body=np.array([m.xacc, m.yacc, m.zacc]) * 9.80665e-3,
+        velocity_ned=values[7:10],
+        accel_body=values[10:13],
     )
 
 
@@ -140,7 +147,7 @@ class HilLink:
             self.close()
             return []
         samples: list[Sample] = []
-        for m in self._parser.parse_buffer(data):
+        for m in self._parser.parse_records(data):
             kind = m.get_type()
             if kind == "HIL_SENSOR":
                 if getattr(m, "id", 0) == 0:

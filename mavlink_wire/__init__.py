@@ -11,6 +11,9 @@ own tables (field order on the wire, array lengths, CRC extra), so no layout is 
 - `HotParser.parse_buffer(data)`: what `mav.parse_buffer(data)` returns for a stream of whole, unsigned
   MAVLink 2 frames of the hot messages (pymavlink message objects); anything else (a partial frame,
   bad bytes, a signed or unknown message, MAVLink 1) goes to pymavlink's own parser, in order.
+- `HotParser.parse_records(data)`: the same, but every hot message as a record (a named tuple of its
+  fields, with `get_type()`): the two ends of the simulator link read fields only, and building a
+  pymavlink message object, its header and its buffer copy was half of a frame's parse.
 
 tests/sitl/test_mavlink_wire.py checks both against pymavlink byte for byte and field for field.
 
@@ -21,6 +24,7 @@ The package is what the simulator link's two ends share: this framing, how each 
 from __future__ import annotations
 
 import struct
+from collections import namedtuple
 from collections.abc import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -61,6 +65,7 @@ class _Layout:
         # constructor index of each wire field, and whether it is an array
         self.wire = [(orders.index(j), msg_class.array_lengths[j] > 0) for j in range(len(lengths))]
         self.identity = not self.arrays and list(orders) == list(range(len(orders)))
+        self.record = record_class(msg_class)
 
     def payload(self, fields: tuple) -> bytes:
         if self.identity:
@@ -77,6 +82,14 @@ class _Layout:
         if self.identity:
             return list(t)
         return [t[s] if n == 0 else list(t[s:s + n]) for s, n in self.slices]
+
+
+def record_class(msg_class: type) -> type:
+    """A named tuple of `msg_class`'s fields in its constructor's order (arrays as lists, as pymavlink
+    gives them), with the message's `get_type()`: what a reader of fields needs, at a tuple's cost."""
+    kind = msg_class.msgname
+    base = namedtuple(kind.title().replace("_", ""), msg_class.fieldnames)
+    return type(base.__name__, (base,), {"__slots__": (), "get_type": lambda self: kind})
 
 
 class HotEncoder:
@@ -107,6 +120,7 @@ class HotParser:
     def __init__(self, mav: mavlink.MAVLink, message_classes: Iterable[type]) -> None:
         self.mav = mav
         self._layouts = {cls.id: _Layout(cls) for cls in message_classes}
+        self._by_class = {layout.msg_class: layout for layout in self._layouts.values()}
         self.fast_messages = 0  # decoded here (the rest went to pymavlink)
 
     def _pymavlink_pending(self) -> bool:
@@ -115,8 +129,26 @@ class HotParser:
 
     def parse_buffer(self, data: bytes) -> list:
         """The messages in `data`, in order, as pymavlink's `parse_buffer` would return them."""
+        return self._parse(data, False)
+
+    def parse_records(self, data: bytes) -> list:
+        """As `parse_buffer`, but each hot message as its record (`record_class`), whoever parsed it."""
+        return self._parse(data, True)
+
+    def _pymavlink(self, data: bytes, records: bool) -> list:
+        messages = self.mav.parse_buffer(data) or []
+        if not records:
+            return messages
+        by_class = self._by_class
+        out = []
+        for m in messages:
+            layout = by_class.get(type(m))
+            out.append(m if layout is None else layout.record._make([getattr(m, n) for n in m.fieldnames]))
+        return out
+
+    def _parse(self, data: bytes, records: bool) -> list:
         if self._pymavlink_pending() or self.mav.signing.secret_key is not None:
-            return self.mav.parse_buffer(data) or []
+            return self._pymavlink(data, records)
         out = []
         layouts = self._layouts
         size = len(data)
@@ -133,7 +165,7 @@ class HotParser:
             if layout is None or _crc(data[i + 1:end - 2] + layout.crc_extra) != crc:
                 # not ours, or damaged: pymavlink parses (and counts) it; if the frame was not whole
                 # after all, the rest of the stream is pymavlink's too
-                out.extend(self.mav.parse_buffer(data[i:end]) or [])
+                out.extend(self._pymavlink(data[i:end], records))
                 i = end
                 if self._pymavlink_pending():
                     break
@@ -142,16 +174,20 @@ class HotParser:
             csize = layout.unpacker.size
             if len(payload) < csize:
                 payload = payload + bytes(csize - len(payload))  # the zeros MAVLink 2 stripped
-            msg = layout.msg_class(*layout.arguments(layout.unpacker.unpack(payload[:csize])))
-            msg._msgbuf = bytearray(data[i:end])
-            msg._payload = payload
-            msg._crc = crc
-            msg._header = mavlink.MAVLink_header(
-                layout.msg_id, incompat, compat, mlen, seq, system, component
-            )
-            out.append(msg)
+            fields = layout.arguments(layout.unpacker.unpack(payload[:csize]))
+            if records:
+                out.append(layout.record._make(fields))
+            else:
+                msg = layout.msg_class(*fields)
+                msg._msgbuf = bytearray(data[i:end])
+                msg._payload = payload
+                msg._crc = crc
+                msg._header = mavlink.MAVLink_header(
+                    layout.msg_id, incompat, compat, mlen, seq, system, component
+                )
+                out.append(msg)
             self.fast_messages += 1
             i = end
         if i < size:
-            out.extend(self.mav.parse_buffer(data[i:]) or [])
+            out.extend(self._pymavlink(data[i:], records))
         return out

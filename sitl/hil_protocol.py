@@ -245,7 +245,7 @@ class HilDecoder:
     def feed(self, data: bytes) -> list[object]:
         """Events decoded from `data` (any chunking of the stream; partial frames wait for more bytes)."""
         try:
-            messages = self._hot.parse_buffer(data)
+            messages = self._hot.parse_records(data)  # HIL_ACTUATOR_CONTROLS as a record: fields only
         except Exception as exc:  # robust mode should not raise; if it does, drop the chunk, not the link
             self._issue(BAD_FRAME, f"parser error: {exc}", len(data))
             return []

@@ -114,3 +114,37 @@ def test_hot_parser_any_chunking_and_bad_bytes_agree_with_pymavlink() -> None:
     assert "BAD_DATA" in kinds
     assert [m.get_type() for m in got] == kinds
     assert all(same(a, b) for a, b in zip(want, got, strict=True) if a.get_type() != "BAD_DATA")
+
+
+def test_records_carry_the_fields_pymavlink_parses_under_any_chunking() -> None:
+    """parse_records: the hot messages as records with pymavlink's field values (the ones pymavlink's
+    own parser read when a frame was cut, too), everything else as pymavlink's message objects."""
+    rng = random.Random(11)
+    data, _ = stream(rng, 300)
+    noisy = bytearray(data)
+    for _ in range(10):
+        noisy[rng.randrange(len(noisy))] ^= 0x5A
+    cuts = sorted(rng.sample(range(1, len(noisy)), 60))
+    whole, _ = stream(rng, 100)  # read by the fast path, before the cut frames leave bytes pending
+    chunks = [whole] + [bytes(noisy[a:b]) for a, b in zip([0, *cuts], [*cuts, len(noisy)], strict=True)]
+    reference = mavlink.MAVLink(None)
+    reference.robust_parsing = True
+    mine_mav = mavlink.MAVLink(None)
+    mine_mav.robust_parsing = True
+    parser = HotParser(mine_mav, HOT)
+    want, got = [], []
+    for chunk in chunks:
+        want += reference.parse_buffer(chunk) or []
+        got += parser.parse_records(chunk)
+    assert [m.get_type() for m in got] == [m.get_type() for m in want]
+    records = 0
+    for a, b in zip(want, got, strict=True):
+        if type(a) in HOT:
+            assert type(b) is not type(a) and isinstance(b, tuple)
+            values = [getattr(a, n) for n in a.fieldnames]
+            assert all((x != x and y != y) or x == y for x, y in zip(values, b, strict=True))
+            assert b._fields == tuple(a.fieldnames)
+            records += 1
+        elif a.get_type() != "BAD_DATA":
+            assert same(a, b)
+    assert records > 200 and 50 < parser.fast_messages < records - 50  # cut frames went through pymavlink
