@@ -234,9 +234,10 @@ class FlightLog:
             self._abandon(exc)
 
     def _report_errors(self) -> None:
-        while True:
+        errors = self.writer.errors
+        while not errors.empty():  # SimpleQueue: a plain check, where get_nowait raises on every step
             try:
-                path, reason = self.writer.errors.get_nowait()
+                path, reason = errors.get_nowait()
             except queue.Empty:
                 return
             where = path if path is not None else self.path

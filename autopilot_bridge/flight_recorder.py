@@ -24,6 +24,12 @@ class FlightRecorder:
         self.stack = stack
         self.logged = (*log_topics.LOGGED, log_topics.GPS)
         self.dividers = [RateDivider(item.rate_hz) if item.rate_hz > 0 else None for item in self.logged]
+        self._timed = [(msg_id, item, divider) for msg_id, (item, divider) in
+                       enumerate(zip(self.logged, self.dividers, strict=True)) if divider is not None]
+        self._on_new_fix = [(msg_id, item) for msg_id, (item, divider) in
+                            enumerate(zip(self.logged, self.dividers, strict=True)) if divider is None]
+        self._last_step_us = -1
+        self._next_due_us = -1  # the earliest divider's next time: no topic is due before it
         self.param_values: list[float] = []
         self.param_version = -1
         self.last_gps_usec = -1
@@ -72,17 +78,24 @@ class FlightRecorder:
                 if value != self.param_values[i]:
                     self.param_values[i] = value
                     out.append(self._param(i))
+        now = imu.time_usec
+        # Between two steps on a clock going forward, no RateDivider is due (nor re-anchors) before
+        # its next time: the rate topics are looked at only from the earliest of those on.
+        if not self._last_step_us < now < self._next_due_us:
+            for msg_id, item, divider in self._timed:
+                if divider.due(now):
+                    values = item.sample(c)
+                    if values is not None:
+                        out.append(ulog.data(msg_id, item.topic, values))
+            self._next_due_us = min(divider.next_us for _, _, divider in self._timed)
+        self._last_step_us = now
         gps = self.stack.last_gps
-        for msg_id, (item, divider) in enumerate(zip(self.logged, self.dividers, strict=True)):
-            if divider is None:
-                if gps is None or gps.time_usec == self.last_gps_usec:
-                    continue
-                self.last_gps_usec = gps.time_usec
-            elif not divider.due(imu.time_usec):
-                continue
-            values = item.sample(c)
-            if values is not None:
-                out.append(ulog.data(msg_id, item.topic, values))
+        if gps is not None and gps.time_usec != self.last_gps_usec:
+            self.last_gps_usec = gps.time_usec
+            for msg_id, item in self._on_new_fix:
+                values = item.sample(c)
+                if values is not None:
+                    out.append(ulog.data(msg_id, item.topic, values))
         if now_us >= self.next_sync_us:
             self.next_sync_us = now_us + SYNC_INTERVAL_US
             out.append(ulog.sync())

@@ -176,6 +176,8 @@ class FlightContext:
 
 
 def _f3(v: np.ndarray) -> list[float]:
+    if type(v) is np.ndarray:
+        return v.tolist()  # the same Python floats as float(x) of each element, at a fraction of the cost
     return [float(x) for x in v]
 
 
@@ -195,9 +197,8 @@ def global_position(c: FlightContext):
     e = c.stack.estimator.estimate
     if not e.origin_valid:
         return None
-    lat, lon, alt = geo.to_geodetic(
-        e.position[0], e.position[1], e.position[2], e.origin_lat_deg, e.origin_lon_deg, e.origin_alt_m
-    )
+    north, east, down = e.position.tolist()  # Python floats: numpy scalars cost 5x
+    lat, lon, alt = geo.to_geodetic(north, east, down, e.origin_lat_deg, e.origin_lon_deg, e.origin_alt_m)
     return (c.now_us, c.now_us, lat, lon, alt)
 
 

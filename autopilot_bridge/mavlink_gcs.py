@@ -859,9 +859,8 @@ class MavlinkGcs:
 
     def _geodetic(self):
         e = self.stack.estimator.estimate
-        return geo.to_geodetic(
-            e.position[0], e.position[1], e.position[2], e.origin_lat_deg, e.origin_lon_deg, e.origin_alt_m
-        )
+        north, east, down = e.position.tolist()  # Python floats: numpy scalars cost 5x
+        return geo.to_geodetic(north, east, down, e.origin_lat_deg, e.origin_lon_deg, e.origin_alt_m)
 
     def _build_global_position_int(self):
         e = self.stack.estimator.estimate
@@ -869,18 +868,19 @@ class MavlinkGcs:
             return
         lat, lon, alt = self._geodetic()
         home = self.stack.commander.home
-        relative = (home.position[2] - e.position[2]) if home.valid else -e.position[2]
+        down = float(e.position[2])
+        relative = (float(home.position[2]) - down) if home.valid else -down
         heading = math.degrees(to_euler(e.attitude)[2]) % 360.0
-        v = e.velocity
+        vn, ve, vd = e.velocity.tolist()
         yield self._mav().global_position_int_encode(
             self._boot_ms(),
             round(lat * 1e7),
             round(lon * 1e7),
             round(alt * 1000),
             round(relative * 1000),
-            _cm(v[0]),
-            _cm(v[1]),
-            _cm(v[2]),
+            _cm(vn),
+            _cm(ve),
+            _cm(vd),
             round(heading * 100) % 36000,
         )
 

@@ -31,10 +31,29 @@ class TetherObserver:
         self.params = params
         self.motor_speeds = np.zeros(4)  # modelled normalised rotor speeds
         self.out = TetherEstimate()
+        self._gains_key: tuple[float, int] | None = None
+        self._gains_value = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     def reset(self) -> None:
         self.motor_speeds[:] = 0.0
         self.out = TetherEstimate()
+
+    def _gains(self, dt: float) -> tuple[float, float, float, float, float]:
+        """(motor lag, force filter, weight filter gains for dt; max thrust, mass), kept while neither the
+        sensor period nor the parameters change (three exponentials a sample otherwise)."""
+        p = self.params
+        key = (dt, p.version)
+        if key != self._gains_key:
+            tau = p["MOT_TIME_CONST"]
+            self._gains_key = key
+            self._gains_value = (
+                1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau),
+                1.0 - math.exp(-dt / p["TET_FF_TAU"]),
+                1.0 - math.exp(-dt / p["TET_HTE_TAU"]),
+                p["MOT_THRUST_MAX"],
+                p["VEH_MASS"],
+            )
+        return self._gains_value
 
     def delivered_thrust(self) -> float:
         """Modelled collective thrust (N) of the rotors now."""
@@ -44,9 +63,7 @@ class TetherObserver:
         self, dt: float, motor_commands: np.ndarray, specific_force: np.ndarray, R: np.ndarray, airborne: bool
     ) -> TetherEstimate:
         """Advance the motor model by dt with the commands just sent, then refresh the estimates."""
-        p = self.params
-        tau = p["MOT_TIME_CONST"]
-        alpha = 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau)
+        alpha, a_ff, a_hte, thrust_max, mass = self._gains(dt)
         out = self.out
         if not airborne:
             # On the ground the gear reaction dominates: publish nothing, keep the learnt weight.
@@ -54,11 +71,9 @@ class TetherObserver:
             out.force_ned = np.zeros(3)
             out.valid = False
             return out
-        a_ff = 1.0 - math.exp(-dt / p["TET_FF_TAU"])
-        a_hte = 1.0 - math.exp(-dt / p["TET_HTE_TAU"])
         force_ned = out.force_ned.copy()  # a new array: a consumer may hold the last one
         out.weight_offset = _observe(
-            self.motor_speeds, motor_commands, alpha, p["MOT_THRUST_MAX"], p["VEH_MASS"], specific_force,
+            self.motor_speeds, motor_commands, alpha, thrust_max, mass, specific_force,
             R, out.valid, a_ff, a_hte, force_ned, out.weight_offset,
         )
         out.force_ned, out.valid = force_ned, True
