@@ -14,9 +14,13 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
+from mavlink_wire.numba_start import import_numba_arrays_without_scipy
 from sitl.config import BaroConfig, GpsConfig, ImuConfig, MagConfig
 from sitl.geodesy import LocalFrame
+
+import_numba_arrays_without_scipy()  # before this module's kernels load (mavlink_wire/numba_start.py)
 
 # International Standard Atmosphere, troposphere (ICAO Doc 7488).
 ISA_SEA_LEVEL_PRESSURE = 101325.0  # Pa
@@ -60,6 +64,16 @@ def pressure_altitude(pressure_pa: float) -> float:
 def specific_force_body(attitude: np.ndarray, acceleration_ned: np.ndarray, gravity: float) -> np.ndarray:
     """What an accelerometer measures (m/s^2, body FRD): R^T (a - g e3); (0, 0, -g) at rest."""
     return attitude.T @ (acceleration_ned - np.array([0.0, 0.0, gravity]))
+
+
+def frame_specific_force(attitude: np.ndarray, velocity_before: np.ndarray, velocity_after: np.ndarray,
+                         frame_s: float, gravity: float) -> np.ndarray:
+    """What an integrating (delta-velocity) IMU measures over a frame (m/s^2, body FRD): the frame's
+    mean acceleration minus gravity, R^T ((v1 - v0) / T - g e3). Compiled: it runs every frame on the
+    lockstep's serial path, where numpy's calls on 3-vectors cost more than the arithmetic."""
+    out = np.empty(3)
+    _frame_specific_force(attitude, velocity_before, velocity_after, frame_s, gravity, out)
+    return out
 
 
 def earth_field_ned(inclination_deg: float, declination_deg: float, strength_gauss: float) -> np.ndarray:
@@ -145,10 +159,11 @@ class Imu:
         """One sample from the true specific force (body), body rates and mean rotor speed^2 (0..1)."""
         if self.noise_free:
             return ImuSample(specific_force.copy(), body_rates.copy())
-        draw = self._rng.standard_normal(18)
-        self.bias = self.bias + self._walk * draw[12:18]
-        error = self.bias + self._sigma * draw[0:6] + (self._vibration * rotor_load) * draw[6:12]
-        return ImuSample(specific_force + error[0:3], body_rates + error[3:6])
+        bias, accel, gyro = np.empty(6), np.empty(3), np.empty(3)
+        _imu_sample(self.bias, self._walk, self._sigma, self._vibration, float(rotor_load),
+                    self._rng.standard_normal(18), specific_force, body_rates, bias, accel, gyro)
+        self.bias = bias
+        return ImuSample(accel, gyro)
 
 
 class Magnetometer:
@@ -163,10 +178,12 @@ class Magnetometer:
 
     def sample(self, attitude: np.ndarray) -> np.ndarray:
         """Field in body FRD (gauss)."""
-        body = attitude.T @ self.field_ned
+        body = np.empty(3)
         if self._sigma == 0.0:
-            return body
-        return body + self._sigma * self._rng.standard_normal(3)
+            _field_in_body(attitude, self.field_ned, 0.0, _NO_DRAW, body)
+        else:
+            _field_in_body(attitude, self.field_ned, self._sigma, self._rng.standard_normal(3), body)
+        return body
 
 
 class Barometer:
@@ -263,3 +280,41 @@ class Gps:
             self.params.eph_m,
             self.params.epv_m,
         )
+
+
+# ------------------------------------------------------------------------------------------ kernels
+# The per-frame arithmetic of the models above, compiled (no fast-math: IEEE in the order written,
+# the order numpy's element-wise expressions had); the random draws stay numpy's, stream by stream.
+_NO_DRAW = np.zeros(3)
+
+
+@njit(cache=True)
+def _frame_specific_force(R, velocity_before, velocity_after, frame_s, gravity, out) -> None:
+    a0 = (velocity_after[0] - velocity_before[0]) / frame_s
+    a1 = (velocity_after[1] - velocity_before[1]) / frame_s
+    a2 = (velocity_after[2] - velocity_before[2]) / frame_s - gravity
+    for i in range(3):
+        out[i] = R[0, i] * a0 + R[1, i] * a1 + R[2, i] * a2
+
+
+@njit(cache=True)
+def _imu_sample(bias, walk, sigma, vibration, rotor_load, draw, specific_force, body_rates, new_bias, accel,
+                gyro) -> None:
+    """draw: 18 standard normals, white noise (0:6), vibration (6:12), bias walk (12:18); accelerometer
+    then gyro in each."""
+    for i in range(6):
+        b = bias[i] + walk[i] * draw[12 + i]
+        new_bias[i] = b
+        error = b + sigma[i] * draw[i] + (vibration[i] * rotor_load) * draw[6 + i]
+        if i < 3:
+            accel[i] = specific_force[i] + error
+        else:
+            gyro[i - 3] = body_rates[i - 3] + error
+
+
+@njit(cache=True)
+def _field_in_body(R, field_ned, sigma, draw, out) -> None:
+    for i in range(3):
+        out[i] = R[0, i] * field_ned[0] + R[1, i] * field_ned[1] + R[2, i] * field_ned[2]
+        if sigma != 0.0:
+            out[i] += sigma * draw[i]

@@ -620,9 +620,9 @@ class SimulationServer:
         self.state = state
         self.time_us += frame_us
         self._thrust, self._moment, self._applied = thrust, moment, u
-        acceleration = (state.velocity - velocity_before) / (frame_us * 1e-6)
-        acceleration[2] -= self.gravity
-        return state.attitude.T @ acceleration
+        return sensors.frame_specific_force(
+            state.attitude, velocity_before, state.velocity, frame_us * 1e-6, self.gravity
+        )
 
     def _compute_frame(self) -> bytes | None:
         """Step the physics one sensor frame and encode what is due; None if the state diverged."""

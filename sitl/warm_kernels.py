@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from sitl import config, ground_winch, world
+from sitl import config, ground_winch, sensors, world
 from vehicle_model import initial
 from vehicle_model.model import load_kernels
 
@@ -38,10 +38,21 @@ def warm_fixed_anchor() -> None:
     model = world.build_model(cfg)
     state = model.step(world.initial_state(model, cfg), DT, 25.0, np.zeros(3))
     model.tether_observables(state, 25.0, np.zeros(3))
+    warm_sensors(cfg)
     ship = config.from_dict({"base": {"kind": "ship"}})
     model = world.build_model(ship)
     landed = initial.landed(model, (ship.start.north_m, ship.start.east_m))
     model.step_frame(landed, DT, 1, world.build_rotors(ship), np.zeros(4))  # the rotors stepped in Python
+
+
+def warm_sensors(cfg: config.SimConfig) -> None:
+    """The sensors' per-frame kernels, with the argument types the server's frame gives them."""
+    rng = np.random.default_rng(0)
+    level, zero = np.eye(3), np.zeros(3)
+    force = sensors.frame_specific_force(level, zero, zero, 0.004, 9.8)
+    sensors.Imu(cfg.sensors.imu, rng, 250.0, False).sample(force, zero, 0.5)
+    sensors.Magnetometer(cfg.sensors.mag, rng, False).sample(level)
+    sensors.Magnetometer(cfg.sensors.mag, rng, True).sample(level)
 
 
 def warm_reeling() -> None:

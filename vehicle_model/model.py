@@ -76,6 +76,7 @@ class TetheredMulticopter:
         self._gear = np.ascontiguousarray(self.vehicle.gear_points, dtype=float)
         self._work = dynamics.make_work(n)  # scratch for accelerations()
         self._steady_wind = self.environment.wind.velocity(0.0) if self.environment.wind.is_steady else None
+        self._steady_winds: dict[int, np.ndarray] = {}  # step_frame's wind rows of a steady wind, by steps
         self._flat_size = flat_size(n)
         # model.step's scratch, one per model: the kernel holds the GIL for the whole call (numba's
         # default, no nogil), so no two threads are ever inside it at once.
@@ -219,7 +220,12 @@ class TetheredMulticopter:
         times = [s.time]
         for _ in range(steps):
             times.append(times[-1] + dt)  # as step advances time, one addition per step
-        winds = np.array([self.wind_at(t + 0.5 * dt) for t in times[:-1]])
+        if self._steady_wind is None:
+            winds = np.array([self.wind_at(t + 0.5 * dt) for t in times[:-1]])
+        else:  # the same rows every frame: built once per number of steps (the kernel only reads them)
+            winds = self._steady_winds.get(steps)
+            if winds is None:
+                winds = self._steady_winds[steps] = np.array([self._steady_wind] * steps)
         alpha, alpha_down = rotors.lag(dt)
         max_thrust, health, allocation = rotors.kernel_arguments()
         out, speeds, wrench = np.empty(self._flat_size), np.empty(rotors.speeds.shape[0]), np.empty(4)

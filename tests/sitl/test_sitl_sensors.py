@@ -133,3 +133,44 @@ def test_gps_outage_delay_and_fix():
     gps.forced_outage_until = math.inf
     lost = gps.sample(7.0, np.zeros(3), np.zeros(3))
     assert lost.fix_type == sensors.NO_FIX and lost.satellites == 0
+
+
+def test_the_compiled_sensor_arithmetic_is_the_numpy_formulation():
+    """The IMU, magnetometer and frame specific force run compiled; from the same seeded draws they
+    give what the numpy expressions give: the IMU bit for bit (element-wise), the two rotations to
+    round-off (numpy's matrix product may sum in another order)."""
+    rng = np.random.default_rng(4)
+    seed = 21
+    imu = sensors.Imu(ImuConfig(), np.random.default_rng(seed), 250.0, noise_free=False)
+    twin = np.random.default_rng(seed)
+    twin.standard_normal(6)  # the initial bias's draw, taken in the constructor
+    bias = imu.bias.copy()
+    mag = sensors.Magnetometer(MagConfig(), np.random.default_rng(seed + 1), noise_free=False)
+    mag_twin = np.random.default_rng(seed + 1)
+    for _ in range(200):
+        force, rates, load = rng.normal(0.0, 5.0, 3), rng.normal(0.0, 1.0, 3), float(rng.uniform())
+        sample = imu.sample(force, rates, load)
+        draw = twin.standard_normal(18)
+        bias = bias + imu._walk * draw[12:18]
+        error = bias + imu._sigma * draw[0:6] + (imu._vibration * load) * draw[6:12]
+        assert np.array_equal(sample.accel, force + error[0:3])
+        assert np.array_equal(sample.gyro, rates + error[3:6])
+        assert np.array_equal(imu.bias, bias)
+        q = rng.normal(size=4)
+        R = _rotation(q / np.linalg.norm(q))
+        want = R.T @ mag.field_ned + mag._sigma * mag_twin.standard_normal(3)
+        assert np.allclose(mag.sample(R), want, rtol=0.0, atol=1e-15)
+        v0, v1 = rng.normal(0.0, 3.0, 3), rng.normal(0.0, 3.0, 3)
+        acceleration = (v1 - v0) / 0.004
+        expected = sensors.specific_force_body(R, acceleration, 9.796)
+        got = sensors.frame_specific_force(R, v0, v1, 0.004, 9.796)
+        assert np.allclose(got, expected, rtol=1e-15, atol=1e-12)
+
+
+def _rotation(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
