@@ -75,6 +75,11 @@ class AutopilotHeartbeat:
     base_mode: int
 
 
+def _floats(values) -> list[float]:
+    """An array's (or a sequence's) elements as Python floats."""
+    return values.tolist() if isinstance(values, np.ndarray) else [float(v) for v in values]
+
+
 def _int16(value: float) -> int:
     return int(max(-32768, min(32767, round(value))))
 
@@ -185,24 +190,24 @@ class HilEncoder:
         specific_force: np.ndarray,
     ) -> bytes:
         """Ground truth: quaternion (w, x, y, z) body FRD to NED, rad/s, degE7, mm, cm/s, milli-g."""
+        vn, ve, vd = _floats(velocity_ned)  # Python floats: numpy scalars' arithmetic costs 5x
+        fx, fy, fz = _floats(specific_force)
         return self._hot.pack(
             mavlink.MAVLink_hil_state_quaternion_message,
             time_usec,
-            [float(q) for q in quaternion],
-            body_rates[0],
-            body_rates[1],
-            body_rates[2],
+            _floats(quaternion),
+            *_floats(body_rates),
             round(latitude_deg * 1e7),
             round(longitude_deg * 1e7),
             round(altitude_m * 1000.0),
-            _int16(velocity_ned[0] * 100.0),
-            _int16(velocity_ned[1] * 100.0),
-            _int16(velocity_ned[2] * 100.0),
+            _int16(vn * 100.0),
+            _int16(ve * 100.0),
+            _int16(vd * 100.0),
             _uint16(airspeed * 100.0),
             _uint16(airspeed * 100.0),
-            _int16(specific_force[0] / CG * 1000.0),
-            _int16(specific_force[1] / CG * 1000.0),
-            _int16(specific_force[2] / CG * 1000.0),
+            _int16(fx / CG * 1000.0),
+            _int16(fy / CG * 1000.0),
+            _int16(fz / CG * 1000.0),
         )
 
     def heartbeat(self) -> bytes:
