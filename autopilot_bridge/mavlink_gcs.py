@@ -47,6 +47,7 @@ from autopilot_bridge.params import INT32
 from autopilot_bridge.rotation import to_euler, to_quaternion
 from autopilot_bridge.topics import NavState
 from autopilot_bridge.udp_link import UdpLink
+from mavlink_wire import record_class
 
 log = logging.getLogger(__name__)
 
@@ -138,6 +139,10 @@ POSITION_BITS = (
     mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 )
 
+ATTITUDE = record_class(mavlink.MAVLink_attitude_message)
+ATTITUDE_QUATERNION = record_class(mavlink.MAVLink_attitude_quaternion_message)
+LOCAL_POSITION_NED = record_class(mavlink.MAVLink_local_position_ned_message)
+GLOBAL_POSITION_INT = record_class(mavlink.MAVLink_global_position_int_message)
 MSG_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (*NORMAL_RATES, *ON_REQUEST_ONLY)}
 MSG_IDS["PROTOCOL_VERSION"] = px4_identity.PROTOCOL_VERSION_ID  # on request only; not in pymavlink
 MSG_NAMES = {v: k for k, v in MSG_IDS.items()}
@@ -838,24 +843,22 @@ class MavlinkGcs:
             mavlink.MAV_VTOL_STATE_UNDEFINED, int(self.stack.commander.landed_state)
         )
 
+    # The highest-rate streams are built as records (mavlink_wire.record_class: the message's fields,
+    # without a pymavlink object), which the links frame directly.
     def _build_attitude(self):
         e = self.stack.estimator.estimate
         roll, pitch, yaw = to_euler(e.attitude)
-        yield self._mav().attitude_encode(self._boot_ms(), roll, pitch, yaw, *map(float, e.body_rates))
+        yield ATTITUDE(self._boot_ms(), roll, pitch, yaw, *e.body_rates.tolist())
 
     def _build_attitude_quaternion(self):
         e = self.stack.estimator.estimate
         q = to_quaternion(e.attitude)
-        yield self._mav().attitude_quaternion_encode(
-            self._boot_ms(), *map(float, q), *map(float, e.body_rates), [0.0, 0.0, 0.0, 0.0]
-        )
+        yield ATTITUDE_QUATERNION(self._boot_ms(), *q.tolist(), *e.body_rates.tolist(), [0.0, 0.0, 0.0, 0.0])
 
     def _build_local_position_ned(self):
         e = self.stack.estimator.estimate
         if e.origin_valid:
-            yield self._mav().local_position_ned_encode(
-                self._boot_ms(), *map(float, e.position), *map(float, e.velocity)
-            )
+            yield LOCAL_POSITION_NED(self._boot_ms(), *e.position.tolist(), *e.velocity.tolist())
 
     def _geodetic(self):
         e = self.stack.estimator.estimate
@@ -872,7 +875,7 @@ class MavlinkGcs:
         relative = (float(home.position[2]) - down) if home.valid else -down
         heading = math.degrees(to_euler(e.attitude)[2]) % 360.0
         vn, ve, vd = e.velocity.tolist()
-        yield self._mav().global_position_int_encode(
+        yield GLOBAL_POSITION_INT(
             self._boot_ms(),
             round(lat * 1e7),
             round(lon * 1e7),

@@ -15,7 +15,7 @@ from types import ModuleType
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot_bridge.socket_link import SocketLink, robust_parser
+from autopilot_bridge.socket_link import Framer, SocketLink, robust_parser
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +36,7 @@ class TcpLink(SocketLink):
         self.dialect = dialect
         self.mav = dialect.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._parser = robust_parser(dialect)
+        self._framer = Framer(self.mav, dialect)
         self._out = bytearray()
         self._holding = False
         self.closed = False
@@ -72,7 +73,7 @@ class TcpLink(SocketLink):
         """Queue one message for the client and write what the socket takes now."""
         if self.closed:
             return
-        buf = msg.pack(self.mav)  # type: ignore[attr-defined]
+        buf = self._framer.pack(msg)
         self.mav.seq = (self.mav.seq + 1) % 256
         if len(self._out) + len(buf) > MAX_BACKLOG:
             return  # the client does not keep up: drop, never block the loop

@@ -21,8 +21,7 @@ from types import ModuleType
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot_bridge.socket_link import SocketLink, robust_parser
-from mavlink_wire import HotEncoder
+from autopilot_bridge.socket_link import Framer, SocketLink, robust_parser
 
 log = logging.getLogger(__name__)
 
@@ -30,11 +29,6 @@ PEER_TIMEOUT_S = 10.0
 MAX_DATAGRAMS_PER_READ = 64
 SOCKET_BUFFER = 1 << 20
 MAX_DATAGRAM = 1400  # bytes of held messages sent as one datagram: under an Ethernet MTU's payload
-# the telemetry streamed at tens of hertz (numbers and number arrays only): framed by mavlink_wire's
-# precompiled structs, the same bytes as pymavlink's pack at a third of its cost
-HOT_STREAMS = ("ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "VFR_HUD",
-               "GPS_RAW_INT", "POSITION_TARGET_LOCAL_NED", "SYS_STATUS", "EXTENDED_SYS_STATE")
-
 
 class UdpLink(SocketLink):
     def __init__(
@@ -56,9 +50,7 @@ class UdpLink(SocketLink):
         self.dialect = dialect
         self.mav = dialect.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
-        hot = [getattr(dialect, f"MAVLink_{name.lower()}_message", None) for name in HOT_STREAMS]
-        self._hot_classes = frozenset(cls for cls in hot if cls is not None)
-        self._hot = HotEncoder(self.mav, self._hot_classes)
+        self._framer = Framer(self.mav, dialect)
         self._parsers: dict[tuple[str, int], mavlink.MAVLink] = {}
         self.peers: dict[tuple[str, int], float] = {}  # address -> wall time last heard
         self.bad_packets = 0
@@ -109,11 +101,7 @@ class UdpLink(SocketLink):
 
     def send(self, msg: object, to: tuple[str, int] | None = None) -> None:
         """Send one message to one address, or to the remote and every live peer (held: queue it)."""
-        cls = type(msg)
-        if cls in self._hot_classes:
-            buf = self._hot.pack(cls, *[getattr(msg, name) for name in msg.fieldnames])  # type: ignore[attr-defined]
-        else:
-            buf = msg.pack(self.mav)  # type: ignore[attr-defined]
+        buf = self._framer.pack(msg)
         self.mav.seq = (self.mav.seq + 1) % 256
         held = self._held
         for address in [to] if to is not None else self.destinations():

@@ -13,7 +13,9 @@ own tables (field order on the wire, array lengths, CRC extra), so no layout is 
   bad bytes, a signed or unknown message, MAVLink 1) goes to pymavlink's own parser, in order.
 - `HotParser.parse_records(data)`: the same, but every hot message as a record (a named tuple of its
   fields, with `get_type()`): the two ends of the simulator link read fields only, and building a
-  pymavlink message object, its header and its buffer copy was half of a frame's parse.
+  pymavlink message object, its header and its buffer copy was half of a frame's parse. The
+  autopilot's streamed telemetry is built as records too, and `HotEncoder.pack(cls, *record)` frames
+  one.
 
 tests/sitl/test_mavlink_wire.py checks both against pymavlink byte for byte and field for field.
 
@@ -84,12 +86,22 @@ class _Layout:
         return [t[s] if n == 0 else list(t[s:s + n]) for s, n in self.slices]
 
 
+_RECORDS: dict[tuple[str, tuple[str, ...]], type] = {}
+
+
 def record_class(msg_class: type) -> type:
     """A named tuple of `msg_class`'s fields in its constructor's order (arrays as lists, as pymavlink
-    gives them), with the message's `get_type()`: what a reader of fields needs, at a tuple's cost."""
+    gives them), with the message's `get_type()`: what a reader of fields needs, at a tuple's cost.
+    One class per message, whichever dialect's class asks (the common messages are the same in all),
+    so that a record built by one module is known by the encoder of another."""
     kind = msg_class.msgname
-    base = namedtuple(kind.title().replace("_", ""), msg_class.fieldnames)
-    return type(base.__name__, (base,), {"__slots__": (), "get_type": lambda self: kind})
+    key = (kind, tuple(msg_class.fieldnames))
+    record = _RECORDS.get(key)
+    if record is None:
+        base = namedtuple(kind.title().replace("_", ""), msg_class.fieldnames)
+        methods = {"__slots__": (), "get_type": lambda self: kind}
+        record = _RECORDS[key] = type(base.__name__, (base,), methods)
+    return record
 
 
 class HotEncoder:

@@ -9,8 +9,9 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot_bridge import udp_link
+from autopilot_bridge.socket_link import HOT_STREAMS
 from autopilot_bridge.udp_link import UdpLink
+from mavlink_wire import record_class
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sitl"))
 from test_mavlink_wire import random_fields
@@ -25,18 +26,24 @@ def _pair() -> tuple[UdpLink, socket.socket]:
 
 
 def test_every_hot_stream_goes_out_as_pymavlink_packs_it() -> None:
+    """As a pymavlink message object or as its record (how the autopilot builds its streams)."""
     link, sink = _pair()
     reference = mavlink.MAVLink(None, srcSystem=3, srcComponent=1)
     rng = random.Random(4)
     try:
-        for name in udp_link.HOT_STREAMS:
+        for name in HOT_STREAMS:
             cls = getattr(mavlink, f"MAVLink_{name.lower()}_message")
             for trial in range(50):
-                msg = cls(*random_fields(cls, rng, zeros=trial == 0))
+                fields = random_fields(cls, rng, zeros=trial == 0)
+                msg = cls(*fields)
                 reference.seq = link.mav.seq
                 expected = msg.pack(reference)
                 link.send(msg)
                 assert sink.recv(512) == expected, (name, trial)
+                reference.seq = link.mav.seq
+                expected = cls(*fields).pack(reference)
+                link.send(record_class(cls)(*fields))
+                assert sink.recv(512) == expected, (name, trial, "record")
         # and a message that is not hot still goes through pymavlink
         text = mavlink.MAVLink_statustext_message(6, b"hello")
         reference.seq = link.mav.seq
@@ -63,6 +70,11 @@ def test_signed_links_fall_back_to_pymavlink() -> None:
         parser.signing.secret_key = key
         (decoded,) = parser.parse_buffer(data)
         assert decoded.get_type() == "ATTITUDE" and decoded.time_boot_ms == 1000
+        link.send(record_class(mavlink.MAVLink_attitude_message)(2000, 0.1, -0.2, 0.3, 0.0, 0.0, 0.01))
+        data = sink.recv(512)
+        assert data[2] & mavlink.MAVLINK_IFLAG_SIGNED  # a record too
+        (decoded,) = parser.parse_buffer(data)
+        assert decoded.get_type() == "ATTITUDE" and decoded.time_boot_ms == 2000
     finally:
         link.close()
         sink.close()
