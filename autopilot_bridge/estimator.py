@@ -359,13 +359,18 @@ class Estimator:
             ):
                 baro_alt = geo.pressure_altitude(imu.pressure_hpa)
         use_mag = mag is not None and cfg.w_mag > 0.0
-        # both filters in one compiled call: each call from Python costs a few us on the serial path
-        att.R, e.body_rates, e.acceleration, position, velocity, finite, self.baro_offset = _sensor_step(
+        # both filters in one compiled call (each call from Python costs a few us on the serial path),
+        # writing into new arrays made here (an array numba makes costs more to hand back)
+        R, rates, acceleration = np.empty((3, 3)), np.empty(3), np.empty(3)
+        position, velocity = np.empty(3), np.empty(3)
+        finite, self.baro_offset = _sensor_step(
             att.R, att.gyro_bias, att.status, imu.gyro, imu.accel, mag if use_mag else _NO_VECTOR, use_mag,
             g, cfg.w_acc, cfg.w_mag, cfg.w_bias, declination, self.motion_accel, dt,
             pos.x, pos.P, F, Q, pos.initialised, baro_alt, self.baro_offset, cfg.baro_variance,
+            R, rates, acceleration, position, velocity,
         )
-        e.attitude = att.R
+        att.R, e.body_rates, e.acceleration = R, rates, acceleration
+        e.attitude = R
         e.attitude_valid = att.converged
         if pos.initialised:
             self._publish_position(position, velocity, finite)
@@ -616,23 +621,25 @@ def _kalman_correct_axis(x, P, state: int, axis: int, measured: float, variance:
     return innovation
 
 
-@njit(cache=True)
-def _position_outputs(x):
+def _position_outputs(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
     """(position, velocity, all finite) of the position filter's state: new arrays for the estimate."""
-    return x[:, 0].copy(), x[:, 1].copy(), bool(np.isfinite(x).all())
+    return x[:, 0].copy(), x[:, 1].copy(), bool(np.isfinite(x).all())  # the method: np.all adds a wrapper
 
 
 @njit(cache=True)
 def _sensor_step(R, bias, status, gyro, accel, mag, use_mag, gravity, w_acc, w_mag, w_bias, declination,
-                 motion_accel, dt, x, P, F, Q, predict, baro_alt, baro_offset, baro_variance):
+                 motion_accel, dt, x, P, F, Q, predict, baro_alt, baro_offset, baro_variance,
+                 R_out, rates, acceleration, position, velocity):
     """One IMU sample through both filters, as Estimator.update_imu calls them: the Mahony step, the
     specific force rotated to NED (the kinematic acceleration), then, if `predict`, the Kalman predict
     and, unless `baro_alt` is NaN, the baro altitude's correction (the first one sets the offset).
-    Returns (R, body rates, acceleration NED, position, velocity, state finite, baro offset)."""
-    rates = np.empty(3)
+    Writes the new R, the body rates, the acceleration NED and the position filter's position and
+    velocity into the last five arrays; returns (state finite, baro offset)."""
     R_new = _mahony_step(R, bias, status, rates, gyro, accel, mag, use_mag, gravity, w_acc, w_mag, w_bias,
                          declination, motion_accel, dt)
-    acceleration = np.empty(3)
+    for i in range(3):
+        for j in range(3):
+            R_out[i, j] = R_new[i, j]
     for i in range(3):
         acceleration[i] = R_new[i, 0] * accel[0] + R_new[i, 1] * accel[1] + R_new[i, 2] * accel[2]
     acceleration[2] += gravity
@@ -642,5 +649,7 @@ def _sensor_step(R, bias, status, gyro, accel, mag, use_mag, gravity, w_acc, w_m
             if math.isnan(baro_offset):
                 baro_offset = baro_alt + x[2, 0]
             _kalman_correct_axis(x, P, 0, 2, -(baro_alt - baro_offset), baro_variance)
-    position, velocity, finite = _position_outputs(x)
-    return R_new, rates, acceleration, position, velocity, finite, baro_offset
+    for i in range(3):
+        position[i] = x[i, 0]
+        velocity[i] = x[i, 1]
+    return bool(np.isfinite(x).all()), baro_offset

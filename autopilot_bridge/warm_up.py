@@ -43,8 +43,8 @@ def warm_up(params: ParamTable | None = None) -> None:
     estimator._sensor_step(  # Estimator.update_imu's call, with its argument types
         level.copy(), zero.copy(), attitude.status, zero, accel, mag, True, 9.8, 0.2, 0.1, 0.0, 0.0, zero,
         0.004, position.x, position.P, F, Q, True, 10.0, float("nan"), 1.0,
+        np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
     )
-    estimator._position_outputs(position.x)
     observer = TetherObserver(params)
     for airborne in (False, True):  # on the ground, then in the air
         observer.update(0.004, np.full(4, 0.5), accel, level, airborne)
