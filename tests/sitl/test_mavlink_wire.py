@@ -79,7 +79,8 @@ def same(a, b) -> bool:
             (x != x and y != y) or x == y for x, y in zip(da.values(), db.values(), strict=True))
 
 
-def parse_both(chunks: list[bytes]) -> tuple[list, list, HotParser]:
+def parse_both(chunks: list[bytes], records: bool = False) -> tuple[list, list, HotParser]:
+    """pymavlink's messages and the HotParser's (its records if `records`) for the same chunks."""
     reference = mavlink.MAVLink(None)
     reference.robust_parsing = True
     mine_mav = mavlink.MAVLink(None)
@@ -88,7 +89,7 @@ def parse_both(chunks: list[bytes]) -> tuple[list, list, HotParser]:
     want, got = [], []
     for chunk in chunks:
         want += reference.parse_buffer(chunk) or []
-        got += parser.parse_buffer(chunk)
+        got += parser.parse_records(chunk) if records else parser.parse_buffer(chunk)
     return want, got, parser
 
 
@@ -127,15 +128,7 @@ def test_records_carry_the_fields_pymavlink_parses_under_any_chunking() -> None:
     cuts = sorted(rng.sample(range(1, len(noisy)), 60))
     whole, _ = stream(rng, 100)  # read by the fast path, before the cut frames leave bytes pending
     chunks = [whole] + [bytes(noisy[a:b]) for a, b in zip([0, *cuts], [*cuts, len(noisy)], strict=True)]
-    reference = mavlink.MAVLink(None)
-    reference.robust_parsing = True
-    mine_mav = mavlink.MAVLink(None)
-    mine_mav.robust_parsing = True
-    parser = HotParser(mine_mav, HOT)
-    want, got = [], []
-    for chunk in chunks:
-        want += reference.parse_buffer(chunk) or []
-        got += parser.parse_records(chunk)
+    want, got, parser = parse_both(chunks, records=True)
     assert [m.get_type() for m in got] == [m.get_type() for m in want]
     records = 0
     for a, b in zip(want, got, strict=True):
