@@ -1,9 +1,10 @@
 """`tethersim dashboard`: a live web page fed only by Zenoh (http://127.0.0.1:8050 by default).
 
-A small aiohttp server: one Zenoh session subscribes to `tethersim/*/truth/state` and
-`tethersim/*/mavlink/*`, a ticker turns the latest samples into one frame per vehicle at `--rate` Hz
-(sitl.telemetry.dashboard_frame), and a websocket pushes the frames to a hand-written page that draws them
-with plotly.js (served from the `plotly` Python package: nothing is fetched from the internet).
+A small aiohttp server: one Zenoh session subscribes to `tethersim/*/truth/state` and the MAVLink
+messages the page reads (`tethersim/*/mavlink/<NAME>`, USED_MESSAGES), a ticker turns the latest
+samples into one frame per vehicle at `--rate` Hz (sitl.telemetry.dashboard_frame), and a websocket
+pushes the frames to a hand-written page that draws them with plotly.js (served from the `plotly`
+Python package: nothing is fetched from the internet).
 
 The Zenoh session outlives the stack it listens to: when the physics server or the mirror restart,
 Zenoh reconnects by itself and the frames resume; the page reconnects its websocket if the
@@ -46,7 +47,7 @@ HEARTBEAT_S = 20.0
 
 STATIC_DIR = Path(__file__).with_name("dashboard_static")
 WINDOW_S = 60.0
-# Only these MAVLink messages feed the page; the rest are not parsed at all.
+# Only these MAVLink messages feed the page; the rest are not subscribed to.
 USED_MESSAGES = ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL_NED")
 
 
@@ -68,7 +69,7 @@ class _Latest:
     truth: bytes | None = None
     truth_received: float | None = None
     mavlink: dict[str, bytes] = field(default_factory=dict)
-    mavlink_received: dict[str, float] = field(default_factory=dict)  # also messages the page does not use
+    mavlink_received: dict[str, float] = field(default_factory=dict)
 
 
 class TelemetryStore:
@@ -84,10 +85,6 @@ class TelemetryStore:
             return
         vehicle, kind, leaf = parts[1], parts[2], parts[3]
         now = time.time()
-        if kind == "mavlink" and leaf not in USED_MESSAGES:
-            with self._lock:
-                self._vehicles.setdefault(vehicle, _Latest()).mavlink_received[leaf] = now
-            return
         payload = sample.payload.to_bytes()
         with self._lock:
             latest = self._vehicles.setdefault(vehicle, _Latest())
@@ -254,8 +251,10 @@ def build_parser() -> argparse.ArgumentParser:
 async def serve(args: argparse.Namespace, session: zenoh.Session) -> None:
     store = TelemetryStore()
     # Every vehicle, whatever --vehicle says: it is only the one shown first, and the page lists them all.
-    subscribers = [session.declare_subscriber("tethersim/*/truth/state", store.on_sample),
-                   session.declare_subscriber("tethersim/*/mavlink/*", store.on_sample)]
+    # Only the messages the page reads: the mirror republishes the whole stream, and each sample taken
+    # is a Python callback on Zenoh's thread (most of this process's CPU with nobody watching).
+    keys = ["tethersim/*/truth/state", *(f"tethersim/*/mavlink/{name}" for name in USED_MESSAGES)]
+    subscribers = [session.declare_subscriber(key, store.on_sample) for key in keys]
     dashboard = Dashboard(store, args.rate, args.vehicle)
     runner = web.AppRunner(build_app(dashboard), access_log=None)
     await runner.setup()
