@@ -252,7 +252,7 @@ async def serve(args: argparse.Namespace, session: zenoh.Session) -> None:
     store = TelemetryStore()
     # Every vehicle, whatever --vehicle says: it is only the one shown first, and the page lists them all.
     # Only the messages the page reads: the mirror republishes the whole stream, and each sample taken
-    # is a Python callback on Zenoh's thread (most of this process's CPU with nobody watching).
+    # is a Python callback on Zenoh's thread (the unread ones were a quarter of this process's CPU).
     keys = ["tethersim/*/truth/state", *(f"tethersim/*/mavlink/{name}" for name in USED_MESSAGES)]
     subscribers = [session.declare_subscriber(key, store.on_sample) for key in keys]
     dashboard = Dashboard(store, args.rate, args.vehicle)
