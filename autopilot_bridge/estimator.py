@@ -208,10 +208,12 @@ class AttitudeFilter:
         subtracting it keeps accelerations from tilting the estimate (PX4's ATT_ACC_COMP).
         """
         use_mag = mag is not None and w_mag > 0.0
-        self.R = _mahony_step(
+        R = np.empty((3, 3))
+        _mahony_step(
             self.R, self.gyro_bias, self.status, self._rates, gyro, accel, mag if use_mag else _NO_VECTOR,
-            use_mag, gravity, w_acc, w_mag, w_bias, declination, motion_accel_ned, dt,
+            use_mag, gravity, w_acc, w_mag, w_bias, declination, motion_accel_ned, dt, R,
         )
+        self.R = R
         return self._rates.copy()
 
     def renormalise(self) -> None:
@@ -522,8 +524,9 @@ def _wrap_pi(angle: float) -> float:
 
 @njit(cache=True)
 def _mahony_step(R, bias, status, rates, gyro, accel, mag, use_mag, gravity, w_acc, w_mag, w_bias,
-                 declination, motion_accel, dt):
-    """One Mahony step: returns the new R; updates bias, status and rates (see AttitudeFilter) in place."""
+                 declination, motion_accel, dt, R_new) -> None:
+    """One Mahony step: the new R into `R_new`; updates bias, status and rates (see AttitudeFilter) in
+    place."""
     c0 = c1 = c2 = 0.0  # correction, body axes
     norm_a = math.sqrt(accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2])
     r0, r1, r2 = -motion_accel[0], -motion_accel[1], gravity - motion_accel[2]
@@ -550,7 +553,6 @@ def _mahony_step(R, bias, status, rates, gyro, accel, mag, use_mag, gravity, w_a
     bias[2] -= w_bias * c2 * dt
     rates[0], rates[1], rates[2] = gyro[0] - bias[0], gyro[1] - bias[1], gyro[2] - bias[2]
     step = _exp_so3((rates[0] + c0) * dt, (rates[1] + c1) * dt, (rates[2] + c2) * dt)
-    R_new = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
             R_new[i, j] = R[i, 0] * step[0, j] + R[i, 1] * step[1, j] + R[i, 2] * step[2, j]
@@ -559,7 +561,6 @@ def _mahony_step(R, bias, status, rates, gyro, accel, mag, use_mag, gravity, w_a
         status[3] = 1.0
     if status[2] >= DIVERGED_TIME_S or not np.isfinite(R_new).all():
         status[3] = 0.0
-    return R_new
 
 
 @njit(cache=True)
@@ -635,13 +636,10 @@ def _sensor_step(R, bias, status, gyro, accel, mag, use_mag, gravity, w_acc, w_m
     and, unless `baro_alt` is NaN, the baro altitude's correction (the first one sets the offset).
     Writes the new R, the body rates, the acceleration NED and the position filter's position and
     velocity into the last five arrays; returns (state finite, baro offset)."""
-    R_new = _mahony_step(R, bias, status, rates, gyro, accel, mag, use_mag, gravity, w_acc, w_mag, w_bias,
-                         declination, motion_accel, dt)
+    _mahony_step(R, bias, status, rates, gyro, accel, mag, use_mag, gravity, w_acc, w_mag, w_bias,
+                 declination, motion_accel, dt, R_out)
     for i in range(3):
-        for j in range(3):
-            R_out[i, j] = R_new[i, j]
-    for i in range(3):
-        acceleration[i] = R_new[i, 0] * accel[0] + R_new[i, 1] * accel[1] + R_new[i, 2] * accel[2]
+        acceleration[i] = R_out[i, 0] * accel[0] + R_out[i, 1] * accel[1] + R_out[i, 2] * accel[2]
     acceleration[2] += gravity
     if predict:
         _kalman_predict(x, P, F, Q, acceleration, dt)

@@ -23,11 +23,10 @@ class FlightRecorder:
     def __init__(self, stack: FlightStack) -> None:
         self.stack = stack
         self.logged = (*log_topics.LOGGED, log_topics.GPS)
-        self.dividers = [RateDivider(item.rate_hz) if item.rate_hz > 0 else None for item in self.logged]
-        self._timed = [(msg_id, item, divider) for msg_id, (item, divider) in
-                       enumerate(zip(self.logged, self.dividers, strict=True)) if divider is not None]
-        self._on_new_fix = [(msg_id, item) for msg_id, (item, divider) in
-                            enumerate(zip(self.logged, self.dividers, strict=True)) if divider is None]
+        # (ULog message id, topic, its divider) of the topics logged at a rate; the rest on a new fix
+        self._timed = [(msg_id, item, RateDivider(item.rate_hz))
+                       for msg_id, item in enumerate(self.logged) if item.rate_hz > 0]
+        self._on_new_fix = [(msg_id, item) for msg_id, item in enumerate(self.logged) if item.rate_hz <= 0]
         self._last_step_us = -1
         self._next_due_us = -1  # the earliest divider's next time: no topic is due before it
         self.param_values: list[float] = []

@@ -36,9 +36,11 @@ sys.path.insert(0, str(REPO / "tests" / "autopilot"))
 import host_cpu  # noqa: E402
 from closed_loop import HOME, Physics  # noqa: E402
 
+from autopilot_bridge import geo  # noqa: E402
 from autopilot_bridge.main import Autopilot, build_parser, load_params  # noqa: E402
 from autopilot_bridge.topics import NavState  # noqa: E402
 from sitl.hil_protocol import ActuatorControls, HilDecoder, HilEncoder  # noqa: E402
+from sitl.truth import quaternion_from_rotation  # noqa: E402
 
 PARTS = ("read", "on_imu", "write_motors", "tick", "log")
 SERIAL = ("read", "on_imu", "write_motors")
@@ -77,10 +79,10 @@ class Simulator:
             ))
         if self.frames % STATE_EVERY == 0:
             s = p.state
-            w, x, y, z = _quaternion(s.attitude)
-            lat, lon, alt = _geodetic(s.position)
+            lat, lon, alt = geo.to_geodetic(*s.position.tolist(), *HOME)
             parts.append(enc.hil_state_quaternion(
-                imu.time_usec, [w, x, y, z], s.body_rates, lat, lon, alt, s.velocity, 0.0, imu.accel
+                imu.time_usec, quaternion_from_rotation(s.attitude), s.body_rates, lat, lon, alt, s.velocity,
+                0.0, imu.accel,
             ))
         if self.frames % HEARTBEAT_EVERY == 0:
             parts.append(enc.heartbeat())
@@ -97,18 +99,6 @@ class Simulator:
             if motors:
                 self.physics.advance(motors[-1].commands)
                 return
-
-
-def _quaternion(R) -> tuple[float, float, float, float]:
-    from sitl.truth import quaternion_from_rotation
-
-    return tuple(float(q) for q in quaternion_from_rotation(R))
-
-
-def _geodetic(position) -> tuple[float, float, float]:
-    from autopilot_bridge import geo
-
-    return geo.to_geodetic(float(position[0]), float(position[1]), float(position[2]), *HOME)
 
 
 def udp_sink() -> socket.socket:

@@ -10,11 +10,11 @@ answering "no BLAS", and the probe is put back at once: code that does call BLAS
 njit function) still imports SciPy when it is typed, as before.
 
 The modules that compile kernels call it when they are imported: the autopilot's `control`,
-`estimator` and `tether_observer`, and `sitl.world`, which the physics server, a direct run and a
-sweep's warm-up import before their first kernel. Package `__init__` files do not: a telemetry
-machine imports `sitl` and never numba, and reading a scenario file imports `autopilot_bridge` for
-its flight-stack personalities alone (both tested). The physics package leaves the process as it
-finds it.
+`estimator` and `tether_observer`, and `sitl.sensors` and `sitl.world`, which the physics server, a
+direct run and a sweep's warm-up import before their first kernel. Package `__init__` files do not:
+a telemetry machine imports `sitl` and never numba, and reading a scenario file imports
+`autopilot_bridge` for its flight-stack personalities alone (both tested). The physics package
+leaves the process as it finds it.
 """
 
 from __future__ import annotations

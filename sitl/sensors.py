@@ -179,10 +179,8 @@ class Magnetometer:
     def sample(self, attitude: np.ndarray) -> np.ndarray:
         """Field in body FRD (gauss)."""
         body = np.empty(3)
-        if self._sigma == 0.0:
-            _field_in_body(attitude, self.field_ned, 0.0, _NO_DRAW, body)
-        else:
-            _field_in_body(attitude, self.field_ned, self._sigma, self._rng.standard_normal(3), body)
+        draw = _NO_DRAW if self._sigma == 0.0 else self._rng.standard_normal(3)
+        _field_in_body(attitude, self.field_ned, self._sigma, draw, body)
         return body
 
 
